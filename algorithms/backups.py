@@ -1,0 +1,67 @@
+"""Backup rules: k-step bootstrapped targets and their mixtures (the remedy of MDDPG / MMDDPG).
+
+The data layer (:class:`algorithms.buffer.ReplayBuffer`) returns, per sample and k = 1..n, the
+k-step return R^(k), the discount γ^{m_k} (0 after a termination) and the state to bootstrap from.
+Every learner forms its targets with the same line (paper Eq. n-step bootstrapped target)::
+
+    Q̂^(k) = returns[:, k-1] + discount[:, k-1] * V'(next_obs[:, k-1])
+
+and a :class:`BackupRule` picks which k it needs and how to combine them (paper Eq. mixed):
+
+    fixed  Q̂ = Q̂^(n)                        (MDDPG(n); n = 1 is DDPG)
+    avg    Q̂ = 1/n Σ_{k=1..n} Q̂^(k)          (MMDDPG(n-avg))
+    min    Q̂ = min_{k=1..n} Q̂^(k)            (MMDDPG(n-min))
+    avg1   Q̂ = 1/(n-1) Σ_{k=2..n} Q̂^(k)      (MMDDPG(n-avg-1))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+ValueFn = Callable[[torch.Tensor], torch.Tensor]
+"""V'(s): next_obs [M, O] -> [M]. One call is one batched network evaluation."""
+
+
+@dataclass(frozen=True)
+class BackupRule:
+    """Which k-step backups a target uses and how they are mixed."""
+
+    n: int
+    mixture: str = "fixed"
+
+    @property
+    def ks(self) -> tuple[int, ...]:
+        """The step sizes k whose backups the target needs, ascending."""
+        if self.mixture == "fixed":
+            return (self.n,)
+        if self.mixture == "avg1":
+            return tuple(range(2, self.n + 1))
+        return tuple(range(1, self.n + 1))
+
+    def combine(self, q_hat_BK: torch.Tensor) -> torch.Tensor:
+        """Mix backups [B, K] (columns ordered as :attr:`ks`) into the target [B]."""
+        if self.mixture == "min":
+            return q_hat_BK.min(dim=1).values
+        return q_hat_BK.mean(dim=1)  # fixed (K = 1), avg, avg1
+
+
+def kstep_backups(
+    returns_BN: torch.Tensor,
+    discount_BN: torch.Tensor,
+    next_obs_BNO: torch.Tensor,
+    ks: tuple[int, ...],
+    value_fn: ValueFn,
+) -> torch.Tensor:
+    """k-step backups Q̂^(k) for each k in ``ks``: [B, K].
+
+    ``value_fn`` is called once on the K·B bootstrap states stacked ([B·K, O]), so a mixture over
+    K backups is K logical forward propagations in one network call (paper Table II).
+    """
+    cols = torch.as_tensor([k - 1 for k in ks], device=returns_BN.device)
+    B, K = returns_BN.shape[0], len(ks)
+    obs = next_obs_BNO.index_select(1, cols).reshape(B * K, -1)
+    v_BK = value_fn(obs).reshape(B, K)
+    return returns_BN.index_select(1, cols) + discount_BN.index_select(1, cols) * v_BK

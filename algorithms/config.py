@@ -1,0 +1,197 @@
+"""The one typed configuration of a run (STYLE principle 4).
+
+Every field has a docstring (the string literal under it, shown by ``bench list config``)
+and can be overridden by name: ``bench run --set n=5 batch_size=256``. The algorithm
+presets in :mod:`algorithms.registry` are ``dataclasses.replace`` calls on the defaults
+below, so the difference between two algorithms is the fields they change.
+
+Defaults follow the paper (Meng, Gorbet, Kulić 2020) and its reference code (DESIGN §2).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import typing
+from dataclasses import dataclass
+
+
+class ConfigError(ValueError):
+    """A bad ``--set`` override or an inconsistent configuration (one-line message)."""
+
+
+@dataclass
+class Config:
+    # --- which algorithm (the remedy axes of DESIGN §2) --------------------------------
+    algo: str = "ddpg"
+    """Registry id this configuration was built from (informational)."""
+    policy: str = "deterministic"
+    """Policy family: 'deterministic' (DDPG/TD3, Gaussian exploration noise) or 'gaussian' (SAC)."""
+    critics: int = 1
+    """Number of critics; with 2 the bootstrap uses the clipped minimum over target critics (TD3)."""
+    n: int = 1
+    """Step size n of the k-step backup (paper Eq. n-step bootstrapped target); 1 = DDPG's 1-step."""
+    mixture: str = "fixed"
+    """Backup rule over k = 1..n: 'fixed' (only k = n, MDDPG), 'avg', 'min', 'avg1' (mean over 2..n)
+    (paper Eq. mixed multi-step, MMDDPG)."""
+    target_smoothing: bool = False
+    """TD3 target policy smoothing: add clipped Gaussian noise to the target action."""
+    target_noise: float = 0.2
+    """Std of the target smoothing noise (actions in [-1, 1])."""
+    target_noise_clip: float = 0.5
+    """Clip of the target smoothing noise."""
+    policy_delay: int = 1
+    """Actor and target networks are updated once every `policy_delay` critic updates (TD3: 2)."""
+    alpha: float = 0.2
+    """SAC entropy temperature (initial value when `autotune_alpha`)."""
+    autotune_alpha: bool = True
+    """SAC: learn the temperature towards `target_entropy` (Haarnoja et al. 2018b)."""
+    target_entropy: float = -1.0
+    """SAC target entropy per action dimension (target = target_entropy * act_dim)."""
+    cross_truncation: bool = False
+    """Reproduction only: let k-step windows run through time limits into the next episode,
+    as the paper's reference code does (DESIGN §1). Off by default."""
+    # --- networks and optimisation -------------------------------------------------------
+    hidden: tuple[int, ...] = (300, 300)
+    """Hidden layer sizes of actor and critic MLPs (ReLU)."""
+    actor_lr: float = 1e-3
+    """Adam step size of the actor."""
+    critic_lr: float = 1e-3
+    """Adam step size of the critic(s)."""
+    alpha_lr: float = 3e-4
+    """Adam step size of SAC's log-temperature."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    tau: float = 0.005
+    """Polyak step of the target networks (paper Eq. target update): θ⁻ ← (1-τ)θ⁻ + τθ."""
+    batch_size: int = 100
+    """Mini-batch size B."""
+    buffer_size: int = 1_000_000
+    """Replay capacity (transitions)."""
+    # --- the training loop ---------------------------------------------------------------
+    total_steps: int = 1_000_000
+    """Environment steps of the run."""
+    start_steps: int = 10_000
+    """Steps with uniformly random actions before the policy acts."""
+    update_after: int = 1_000
+    """No gradient update before this many environment steps."""
+    update_every: int = 50
+    """Updates are done in blocks: every `update_every` steps, `update_every * updates_per_step` updates."""
+    updates_per_step: float = 1.0
+    """Gradient updates per environment step."""
+    act_noise: float = 0.1
+    """Std of the Gaussian exploration noise of deterministic policies (actions in [-1, 1])."""
+    eval_every: int = 5_000
+    """Evaluate every this many environment steps (and at the end)."""
+    eval_episodes: int = 10
+    """Deterministic evaluation episodes, on a separate env instance."""
+    max_episode_steps: int = 0
+    """Episode time limit; 0 keeps the env's registered limit."""
+    diag_n: int = 5
+    """Largest k of the diagnostic k-step backups recorded for every learner."""
+    diag_every: int = 1_000
+    """Compute the diagnostic backups on one batch every this many updates (0 = never)."""
+    seed: int = 0
+    """Seed of numpy, torch and the environments."""
+
+    def validate(self) -> "Config":
+        """Raise :class:`ConfigError` for values no learner accepts; return self."""
+        checks = [
+            (self.policy in ("deterministic", "gaussian"), "policy must be 'deterministic' or 'gaussian'"),
+            (self.critics in (1, 2), "critics must be 1 or 2"),
+            (self.n >= 1, "n must be >= 1"),
+            (self.mixture in MIXTURES, f"mixture must be one of {', '.join(MIXTURES)}"),
+            (not (self.mixture == "avg1" and self.n < 2), "mixture 'avg1' needs n >= 2"),
+            (self.policy_delay >= 1, "policy_delay must be >= 1"),
+            (0.0 < self.gamma <= 1.0, "gamma must be in (0, 1]"),
+            (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
+            (self.batch_size >= 1, "batch_size must be >= 1"),
+            (self.buffer_size >= 1, "buffer_size must be >= 1"),
+            (self.total_steps >= 1, "total_steps must be >= 1"),
+            (self.eval_every >= 1, "eval_every must be >= 1"),
+            (self.eval_episodes >= 1, "eval_episodes must be >= 1"),
+            (self.update_every >= 1, "update_every must be >= 1"),
+            (self.updates_per_step > 0, "updates_per_step must be > 0"),
+            (len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden must list positive sizes"),
+            (self.diag_n >= 1, "diag_n must be >= 1"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+        return self
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        known = {f.name for f in dataclasses.fields(cls)}
+        d = {k: v for k, v in d.items() if k in known}
+        if "hidden" in d:
+            d["hidden"] = tuple(d["hidden"])
+        return cls(**d)
+
+
+MIXTURES = ("fixed", "avg", "min", "avg1")
+
+
+def field_docs() -> dict[str, str]:
+    """Field name -> its docstring (parsed from this module's source)."""
+    tree = ast.parse(inspect.getsource(Config))
+    body = tree.body[0].body
+    docs = {}
+    for stmt, nxt in zip(body, body[1:]):
+        if isinstance(stmt, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[stmt.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def _coerce(name: str, text: str, annotation) -> object:
+    """Parse ``text`` as the type of field ``name``; raise ConfigError naming the expected type."""
+    try:
+        if annotation is bool:
+            low = text.lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if annotation is int:
+            return int(float(text)) if float(text).is_integer() else int(text)
+        if annotation is float:
+            return float(text)
+        if annotation is str:
+            return text
+        if typing.get_origin(annotation) is tuple:
+            return tuple(int(x) for x in text.replace("x", ",").split(",") if x.strip())
+    except ValueError:
+        pass
+    kind = getattr(annotation, "__name__", str(annotation))
+    raise ConfigError(f"--set {name}={text!r}: expected {kind}")
+
+
+def apply_overrides(cfg: Config, overrides: dict[str, str] | list[str]) -> Config:
+    """Return a copy of ``cfg`` with ``key=value`` overrides applied (typed, validated).
+
+    ``overrides`` is a list of "key=value" strings or a dict of key -> string value.
+    """
+    if isinstance(overrides, list):
+        pairs = {}
+        for item in overrides:
+            if "=" not in item:
+                raise ConfigError(f"--set expects key=value, got {item!r}")
+            key, value = item.split("=", 1)
+            pairs[key.strip()] = value.strip()
+        overrides = pairs
+    hints = typing.get_type_hints(Config)
+    names = [f.name for f in dataclasses.fields(Config)]
+    changes = {}
+    for key, value in overrides.items():
+        if key not in hints:
+            raise ConfigError(f"--set: unknown key {key!r} (valid: {', '.join(names)})")
+        changes[key] = value if not isinstance(value, str) else _coerce(key, value, hints[key])
+    return dataclasses.replace(cfg, **changes).validate()
+
+
+__all__ = ["Config", "ConfigError", "MIXTURES", "apply_overrides", "field_docs"]

@@ -1,0 +1,142 @@
+"""The off-policy actor-critic learner, composed of the remedy axes of DESIGN §2.
+
+``ActorCritic(cfg, obs_dim, act_dim)`` = a policy part (:mod:`algorithms.policies`) + a critic set
+(1 critic, or 2 with the clipped minimum) + a backup rule (:mod:`algorithms.backups`). DDPG,
+MDDPG(n), MMDDPG(n-mix), TD3 and SAC differ only in those parts (see :mod:`algorithms.registry`).
+
+One update (paper Eqs. DDPG critic / n-step objective / DDPG actor)::
+
+    Q̂   = mix_k( R^(k) + γ^{m_k} (1 − d) V'(s_{t+m_k}) )          # targets, no gradient
+    L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²                              # critic step
+    every `policy_delay` updates: actor step, then θ⁻ ← (1−τ)θ⁻ + τθ
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from algorithms.backups import BackupRule, kstep_backups
+from algorithms.buffer import Windows
+from algorithms.config import Config
+from algorithms.networks import CriticSet, polyak
+from algorithms.policies import POLICIES
+
+
+@dataclass
+class UpdateStats:
+    """What one gradient update reports; the trainer aggregates and logs (STYLE principle 5)."""
+
+    critic_loss: float
+    q_mean: float
+    """Mean Q_1(s, a) over the batch (paper Fig. 2 'average Q')."""
+    target_mean: float
+    """Mean of the (mixed) target Q̂."""
+    backups: dict[int, float] = field(default_factory=dict)
+    """k -> mean Q̂^(k) for the k-step backups this update computed."""
+    actor_updated: bool = False
+    actor_loss: float | None = None
+    alpha: float | None = None
+    entropy: float | None = None
+
+
+def to_tensor(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
+class ActorCritic:
+    """DDPG-family / SAC learner. ``update(batch) -> UpdateStats``; no logging inside."""
+
+    def __init__(self, cfg: Config, obs_dim: int, act_dim: int):
+        self.cfg = cfg.validate()
+        self.critics = CriticSet(obs_dim, act_dim, cfg.hidden, cfg.critics)
+        self.critic_opt = torch.optim.Adam(self.critics.nets.parameters(), lr=cfg.critic_lr)
+        self.policy = POLICIES[cfg.policy](cfg, obs_dim, act_dim)
+        self.backup = BackupRule(cfg.n, cfg.mixture)
+        self.updates = 0
+
+    # -- targets ------------------------------------------------------------------------
+    @torch.no_grad()
+    def backups(self, batch: Windows, ks: tuple[int, ...]) -> torch.Tensor:
+        """k-step backups Q̂^(k) [B, K] for k in ``ks`` (each k ≤ the batch's n)."""
+        return kstep_backups(
+            to_tensor(batch.returns),
+            to_tensor(batch.discount),
+            to_tensor(batch.next_obs),
+            ks,
+            lambda s: self.policy.bootstrap_value(self.critics, s),
+        )
+
+    # -- one update ---------------------------------------------------------------------
+    def update(self, batch: Windows) -> UpdateStats:
+        """One critic update (and, every ``policy_delay``, one actor update and target sync).
+
+        ``batch`` must hold windows of length ≥ n (``buffer.sample(B, n, γ)``).
+        """
+        cfg = self.cfg
+        obs, act = to_tensor(batch.obs), to_tensor(batch.action)
+        q_hat_BK = self.backups(batch, self.backup.ks)
+        target_B = self.backup.combine(q_hat_BK)
+
+        q_CB = self.critics(obs, act)
+        critic_loss = ((q_CB - target_B) ** 2).mean(dim=1).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        self.updates += 1
+
+        stats = UpdateStats(
+            critic_loss=critic_loss.item(),
+            q_mean=q_CB[0].mean().item(),
+            target_mean=float(target_B.mean()),
+            backups={k: float(v) for k, v in zip(self.backup.ks, q_hat_BK.mean(dim=0).tolist())},
+        )
+        if self.updates % cfg.policy_delay == 0:
+            self.critics.requires_grad_(False)  # the actor step must not touch critic weights
+            actor_loss, extra = self.policy.loss(self.critics, obs)
+            self.policy.step(actor_loss)
+            self.critics.nets.requires_grad_(True)
+            polyak(self.critics.nets, self.critics.targets, cfg.tau)
+            self.policy.sync_targets(cfg.tau)
+            stats.actor_updated = True
+            stats.actor_loss = actor_loss.item()
+            stats.entropy = extra.get("entropy")
+        if cfg.policy == "gaussian":
+            stats.alpha = float(self.policy.alpha)
+        return stats
+
+    # -- acting -------------------------------------------------------------------------
+    def act(self, obs_O: np.ndarray) -> np.ndarray:
+        """Deterministic action [A] in [-1, 1] for evaluation."""
+        return self.policy.act(to_tensor(obs_O)[None])[0].numpy()
+
+    def explore(self, obs_O: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Behaviour action [A] in [-1, 1] (Gaussian noise, or a sample from π)."""
+        return self.policy.explore(to_tensor(obs_O)[None], rng)[0]
+
+    @torch.no_grad()
+    def q_values(self, obs_BO: np.ndarray, act_BA: np.ndarray) -> np.ndarray:
+        """Q_1(s, a) [B] (for instruments)."""
+        return self.critics.first(to_tensor(obs_BO), to_tensor(act_BA)).numpy()
+
+    # -- checkpoints --------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "critics": self.critics.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "policy": self.policy.state_dict(),
+            "policy_opt": self.policy.opt.state_dict(),
+            "alpha_opt": getattr(self.policy, "alpha_opt", None) and self.policy.alpha_opt.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.critics.load_state_dict(d["critics"])
+        self.critic_opt.load_state_dict(d["critic_opt"])
+        self.policy.load_state_dict(d["policy"])
+        self.policy.opt.load_state_dict(d["policy_opt"])
+        if d.get("alpha_opt"):
+            self.policy.alpha_opt.load_state_dict(d["alpha_opt"])
+        self.updates = d["updates"]

@@ -1,0 +1,121 @@
+"""The policy axis: deterministic (DDPG/TD3 family) and squashed Gaussian with entropy (SAC).
+
+A policy part owns its actor (and target actor or temperature) and answers three questions the
+learner asks (Tianshou-style hooks):
+
+* ``bootstrap_value(critics, s')`` — V'(s') [M] for the backups (paper: Q'(s', μ'(s'))),
+* ``loss(critics, s)`` — the actor objective and its stats,
+* ``explore(s, rng)`` / ``act(s)`` — behaviour and evaluation actions in [-1, 1].
+
+The target-action rule (plain / TD3 smoothing) is a field of the deterministic policy.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from algorithms.config import Config
+from algorithms.networks import CriticSet, DeterministicActor, SquashedGaussianActor, polyak
+
+
+def smoothed(action_BA: torch.Tensor, noise: float, clip: float) -> torch.Tensor:
+    """TD3 target policy smoothing: clip(a + clip(ε, -c, c), -1, 1), ε ~ N(0, noise²)."""
+    eps = (torch.randn_like(action_BA) * noise).clamp(-clip, clip)
+    return (action_BA + eps).clamp(-1.0, 1.0)
+
+
+class DeterministicPolicy(nn.Module):
+    """μ_θ(s) with target μ_θ⁻ (DDPG; TD3 with ``target_smoothing``)."""
+
+    def __init__(self, cfg: Config, obs_dim: int, act_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.actor = DeterministicActor(obs_dim, act_dim, cfg.hidden)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+
+    def target_action(self, next_obs_MO: torch.Tensor) -> torch.Tensor:
+        a = self.actor_target(next_obs_MO)
+        if self.cfg.target_smoothing:
+            a = smoothed(a, self.cfg.target_noise, self.cfg.target_noise_clip)
+        return a
+
+    def bootstrap_value(self, critics: CriticSet, next_obs_MO: torch.Tensor) -> torch.Tensor:
+        return critics.bootstrap(next_obs_MO, self.target_action(next_obs_MO))
+
+    def loss(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """Deterministic policy gradient (paper Eq. DDPG actor): maximise Q_1(s, μ(s))."""
+        return -critics.first(obs_BO, self.actor(obs_BO)).mean(), {}
+
+    def step(self, loss: torch.Tensor) -> None:
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+
+    def sync_targets(self, tau: float) -> None:
+        polyak(self.actor, self.actor_target, tau)
+
+    @torch.no_grad()
+    def act(self, obs_BO: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs_BO)
+
+    @torch.no_grad()
+    def explore(self, obs_BO: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
+        a = self.actor(obs_BO).numpy()
+        return np.clip(a + self.cfg.act_noise * rng.standard_normal(a.shape), -1.0, 1.0).astype(np.float32)
+
+
+class EntropyPolicy(nn.Module):
+    """SAC's squashed Gaussian policy with (optionally learned) temperature α (Haarnoja et al. 2018)."""
+
+    def __init__(self, cfg: Config, obs_dim: int, act_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden)
+        self.opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        self.log_alpha = nn.Parameter(torch.tensor(float(np.log(cfg.alpha))), requires_grad=cfg.autotune_alpha)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+        self.target_entropy = cfg.target_entropy * act_dim
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def bootstrap_value(self, critics: CriticSet, next_obs_MO: torch.Tensor) -> torch.Tensor:
+        """Soft value V'(s') = min_c Q'_c(s', a') − α log π(a'|s'), a' ~ π(·|s')."""
+        a, logp = self.actor(next_obs_MO)
+        return critics.bootstrap(next_obs_MO, a) - self.alpha * logp
+
+    def loss(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        a, logp = self.actor(obs_BO)
+        q = critics(obs_BO, a).min(dim=0).values
+        self._logp = logp.detach()
+        return (self.alpha * logp - q).mean(), {"entropy": float(-logp.mean())}
+
+    def step(self, loss: torch.Tensor) -> None:
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        if self.cfg.autotune_alpha:
+            alpha_loss = -(self.log_alpha * (self._logp + self.target_entropy)).mean()
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_opt.step()
+
+    def sync_targets(self, tau: float) -> None:
+        """SAC has no target actor."""
+
+    @torch.no_grad()
+    def act(self, obs_BO: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs_BO, deterministic=True)[0]
+
+    @torch.no_grad()
+    def explore(self, obs_BO: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
+        return self.actor(obs_BO)[0].numpy()
+
+
+POLICIES = {"deterministic": DeterministicPolicy, "gaussian": EntropyPolicy}

@@ -1,0 +1,134 @@
+"""Algorithm registry: ids of DESIGN §2 -> typed configs (presets are compositions of remedies).
+
+Each preset is the DDPG default plus the fields it changes, so MMDDPG reads as a diff::
+
+    ddpg              Config()                                     1 critic, 1-step backup
+    mddpg-<n>         ddpg  + n=<n>                                 k-step backup (paper Eq. n-step)
+    mmddpg-<n>-<mix>  ddpg  + n=<n>, mixture=<mix>                  mixture over k=1..n (paper Eq. mixed)
+    td3               ddpg  + critics=2, target_smoothing, policy_delay=2
+    sac               ddpg  + policy='gaussian', critics=2, lr 3e-4
+    <base>-<n>[-mix]  the same backup remedy on td3 or sac (td3-5, td3-8-avg, sac-8-avg)
+
+``mve`` and ``steve`` (model-based expansion) are registered names arriving with their issue;
+:func:`parse` refuses them with a clear message until then.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass
+
+from algorithms.config import Config
+
+
+class UnknownAlgorithm(ValueError):
+    """A malformed or unknown algorithm id (one-line message listing the valid forms)."""
+
+
+VALID_FORMS = (
+    "ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3, sac, ddpg-<n>[-mix], td3-<n>[-mix], "
+    "sac-<n>[-mix], or a set (paper, all); n >= 1 (avg1 needs n >= 2)"
+)
+MODEL_BASED = ("mve", "steve")
+
+BASES: dict[str, Config] = {
+    "ddpg": Config(algo="ddpg"),
+    "td3": Config(algo="td3", critics=2, target_smoothing=True, policy_delay=2),
+    "sac": Config(algo="sac", policy="gaussian", critics=2, actor_lr=3e-4, critic_lr=3e-4),
+}
+
+FAMILY_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC"}
+
+SETS: dict[str, tuple[str, ...]] = {
+    "paper": ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve"),
+}
+SETS["all"] = SETS["paper"] + ("mddpg-3", "mddpg-5", "mmddpg-8-min", "mmddpg-8-avg1")
+
+_ID = re.compile(r"^(?P<base>m{0,2}ddpg|td3|sac)(?:-(?P<n>\d+)(?:-(?P<mix>[a-z0-9]+))?)?$")
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """A parsed registry id."""
+
+    id: str
+    base: str
+    n: int
+    mixture: str
+
+    def config(self) -> Config:
+        """The preset's full typed config (every field overridable later with ``--set``)."""
+        cfg = dataclasses.replace(BASES[self.base], algo=self.id, n=self.n, mixture=self.mixture)
+        return cfg.validate()
+
+    @property
+    def family(self) -> str:
+        return FAMILY_NAMES[self.base]
+
+    def describe(self) -> str:
+        cfg = BASES[self.base]
+        if self.mixture == "fixed":
+            backup = "1-step" if self.n == 1 else f"{self.n}-step"
+        else:
+            backup = f"{self.mixture} over k={'2' if self.mixture == 'avg1' else '1'}..{self.n}"
+        crit = "1" if cfg.critics == 1 else "2 (clipped min)"
+        return f"{self.family} policy, {crit} critic(s), {backup} backup"
+
+
+def parse(algo_id: str) -> AlgoSpec:
+    """Parse one id (case-insensitive) into an :class:`AlgoSpec`; raise :class:`UnknownAlgorithm`."""
+    text = algo_id.strip().lower()
+    if text in MODEL_BASED:
+        raise UnknownAlgorithm(f"algorithm {algo_id!r} (model-based expansion) is not implemented yet")
+    m = _ID.match(text)
+    if not m:
+        raise UnknownAlgorithm(f"unknown algorithm {algo_id!r}; valid forms: {VALID_FORMS}")
+    base, n_text, mix = m["base"], m["n"], m["mix"]
+    if base in ("mddpg", "mmddpg"):
+        if n_text is None or (base == "mmddpg") != (mix is not None):
+            raise UnknownAlgorithm(f"malformed algorithm {algo_id!r}; valid forms: {VALID_FORMS}")
+        base = "ddpg"
+    n = int(n_text) if n_text is not None else 1
+    if mix is not None and mix not in ("avg", "min", "avg1"):
+        raise UnknownAlgorithm(f"unknown mixture {mix!r} in {algo_id!r} (valid: avg, min, avg1); "
+                               f"valid forms: {VALID_FORMS}")
+    mix = mix or "fixed"
+    if n < 1 or (mix == "avg1" and n < 2):
+        raise UnknownAlgorithm(f"malformed algorithm {algo_id!r}; valid forms: {VALID_FORMS}")
+    return AlgoSpec(id=text, base=base, n=n, mixture=mix)
+
+
+def expand(names: str | list[str], *, skip_unavailable: bool = False) -> list[AlgoSpec]:
+    """Expand a comma-separated list of ids and sets into specs (deduplicated, in order).
+
+    With ``skip_unavailable``, set members not implemented yet (mve, steve) are left out
+    instead of raising; explicitly named ids always raise.
+    """
+    items = names.split(",") if isinstance(names, str) else list(names)
+    out: dict[str, AlgoSpec] = {}
+    for item in (i.strip().lower() for i in items if i.strip()):
+        members = SETS.get(item, (item,))
+        for member in members:
+            if item in SETS and skip_unavailable and member in MODEL_BASED:
+                continue
+            spec = parse(member)
+            out.setdefault(spec.id, spec)
+    if not out:
+        raise UnknownAlgorithm(f"no algorithm given; valid forms: {VALID_FORMS}")
+    return list(out.values())
+
+
+def listing() -> list[dict]:
+    """Rows for ``bench list algos``: the named presets and sets."""
+    rows = []
+    for algo_id in ("ddpg", "mddpg-3", "mddpg-5", "mmddpg-8-avg", "mmddpg-8-min", "mmddpg-8-avg1",
+                    "td3", "td3-5", "td3-8-avg", "sac", "sac-8-avg"):
+        spec = parse(algo_id)
+        cfg = spec.config()
+        rows.append({"id": spec.id, "family": spec.family, "critics": cfg.critics,
+                     "backup": spec.describe().split(", ")[-1], "description": spec.describe()})
+    for algo_id in MODEL_BASED:
+        rows.append({"id": algo_id, "family": "model-based", "critics": "-", "backup": "model expansion",
+                     "description": "not implemented yet (P3 issue)"})
+    return rows

@@ -1,0 +1,250 @@
+"""The off-policy training loop the harness drives (written once, as in SB3's OffPolicyAlgorithm).
+
+``Trainer(cfg, env_id).train(on_eval=..., on_progress=...)`` runs ``cfg.total_steps`` environment
+steps: uniformly random actions for ``start_steps``, then the learner's exploration; gradient
+updates in blocks of ``update_every`` (Spinning Up); an evaluation of ``eval_episodes``
+deterministic episodes on a separate env every ``eval_every`` steps and at the end.
+
+Actions are kept in [-1, 1] everywhere inside and scaled per dimension to the env's
+``[low, high]`` only when stepping the env. Termination and truncation stay separate flags
+from ``env.step`` to the buffer. The learner returns :class:`UpdateStats`; the trainer
+aggregates them into one metrics row per evaluation. Hooks (instruments, later issues) see
+every update and may add columns to the row: ``hook.on_update(trainer, stats)``,
+``hook.on_eval(trainer, row)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from algorithms.buffer import ReplayBuffer
+from algorithms.config import Config
+from algorithms.learner import ActorCritic, UpdateStats
+
+
+class Diverged(RuntimeError):
+    """A loss became NaN/inf; the run is marked ``diverged`` at ``step``."""
+
+    def __init__(self, step: int, message: str):
+        super().__init__(f"diverged at step {step}: {message}")
+        self.step = step
+
+
+def seed_everything(seed: int) -> None:
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+class ActionScaler:
+    """Maps actions between [-1, 1] and the env's Box bounds, per dimension."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray):
+        low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+            low, high = np.where(np.isfinite(low), low, -1.0), np.where(np.isfinite(high), high, 1.0)
+        self.low, self.high = low, high
+
+    def to_env(self, a: np.ndarray) -> np.ndarray:
+        return self.low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)
+
+
+class Aggregator:
+    """Means of update stats between two evaluations."""
+
+    def __init__(self):
+        self.sums: dict[str, float] = defaultdict(float)
+        self.counts: dict[str, int] = defaultdict(int)
+
+    def add(self, name: str, value: float | None) -> None:
+        if value is not None:
+            self.sums[name] += value
+            self.counts[name] += 1
+
+    def add_stats(self, s: UpdateStats) -> None:
+        for name in ("critic_loss", "q_mean", "target_mean", "actor_loss", "alpha", "entropy"):
+            self.add(name, getattr(s, name))
+        for k, v in s.backups.items():
+            self.add(f"backup_{k}", v)
+
+    def means(self) -> dict[str, float]:
+        out = {k: self.sums[k] / self.counts[k] for k in self.sums}
+        self.sums.clear()
+        self.counts.clear()
+        return out
+
+
+class Trainer:
+    """One run: a learner, its buffer, a training env and an evaluation env."""
+
+    def __init__(self, cfg: Config, env_id: str, hooks: tuple = ()):
+        from suites import make_env  # local import: suites imports gymnasium/pybullet lazily
+
+        self.cfg = cfg.validate()
+        self.env_id = env_id
+        seed_everything(cfg.seed)
+        limit = cfg.max_episode_steps or None
+        self.env = make_env(env_id, seed=cfg.seed, max_episode_steps=limit)
+        self.eval_env = make_env(env_id, seed=cfg.seed + 1, max_episode_steps=limit)
+        space = self.env.action_space
+        self.scaler = ActionScaler(space.low, space.high)
+        obs_dim = int(np.prod(self.env.observation_space.shape))
+        act_dim = int(np.prod(space.shape))
+        self.learner = ActorCritic(cfg, obs_dim, act_dim)
+        self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.total_steps), obs_dim, act_dim, seed=cfg.seed,
+                                   cross_truncation=cfg.cross_truncation)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.diag_rng = np.random.default_rng(cfg.seed + 7)  # diagnostics never perturb learning
+        self.hooks = list(hooks)
+        self.step = 0
+        self.episodes = 0
+        self.evals = 0
+        self.agg = Aggregator()
+        self.train_returns: list[float] = []
+        self.obs, _ = self.env.reset(seed=cfg.seed)
+        self.ep_return, self.ep_len = 0.0, 0
+
+    # -- the loop -----------------------------------------------------------------------
+    def train(
+        self,
+        on_eval: Callable[[int, dict], None] | None = None,
+        on_progress: Callable[[int, float | None], None] | None = None,
+        progress_every: int = 500,
+    ) -> list[dict]:
+        """Run until ``total_steps``; call ``on_eval(step, row)`` after every evaluation.
+
+        Returns the metrics rows of this call. Raises :class:`Diverged` on a NaN/inf loss.
+        """
+        cfg = self.cfg
+        rows: list[dict] = []
+        last_return: float | None = None
+        t0, s0 = time.perf_counter(), self.step
+        while self.step < cfg.total_steps:
+            self.env_step()
+            if self.step >= cfg.update_after and self.step % cfg.update_every == 0:
+                self.update_block(int(round(cfg.update_every * cfg.updates_per_step)))
+            if self.step % cfg.eval_every == 0 or self.step == cfg.total_steps:
+                row = self.evaluate_row(sps=(self.step - s0) / max(time.perf_counter() - t0, 1e-9))
+                last_return = row["eval_return"]
+                rows.append(row)
+                if on_eval is not None:
+                    on_eval(self.step, row)
+            if on_progress is not None and (self.step % progress_every == 0 or self.step == cfg.total_steps):
+                on_progress(self.step, last_return)
+        return rows
+
+    def env_step(self) -> None:
+        cfg = self.cfg
+        if self.step < cfg.start_steps:
+            action = self.rng.uniform(-1.0, 1.0, self.scaler.low.shape).astype(np.float32)
+        else:
+            action = self.learner.explore(self.obs, self.rng)
+        next_obs, reward, terminated, truncated, _ = self.env.step(self.scaler.to_env(action))
+        self.buffer.add(self.obs, action, float(reward), next_obs, bool(terminated), bool(truncated))
+        self.step += 1
+        self.ep_return += float(reward)
+        self.ep_len += 1
+        if terminated or truncated:
+            self.train_returns.append(self.ep_return)
+            self.episodes += 1
+            self.obs, _ = self.env.reset()
+            self.ep_return, self.ep_len = 0.0, 0
+        else:
+            self.obs = next_obs
+
+    def update_block(self, count: int) -> None:
+        cfg = self.cfg
+        for _ in range(count):
+            stats = self.learner.update(self.buffer.sample(cfg.batch_size, cfg.n, cfg.gamma))
+            if not math.isfinite(stats.critic_loss) or (stats.actor_loss is not None
+                                                        and not math.isfinite(stats.actor_loss)):
+                raise Diverged(self.step, f"critic loss {stats.critic_loss}, actor loss {stats.actor_loss}")
+            self.agg.add_stats(stats)
+            if cfg.diag_every and self.learner.updates % cfg.diag_every == 0:
+                self.diagnose()
+            for hook in self.hooks:
+                hook.on_update(self, stats)
+
+    def diagnose(self) -> None:
+        """Diagnostic k-step backups Q̂^(1..diag_n) on one batch drawn with a separate RNG."""
+        cfg = self.cfg
+        idx = self.diag_rng.integers(0, len(self.buffer), cfg.batch_size)
+        batch = self.buffer.windows(idx, cfg.diag_n, cfg.gamma)
+        means = self.learner.backups(batch, tuple(range(1, cfg.diag_n + 1))).mean(dim=0).tolist()
+        for k, v in enumerate(means, start=1):
+            self.agg.add(f"diag_backup_{k}", v)
+
+    # -- evaluation ---------------------------------------------------------------------
+    def evaluate(self) -> tuple[np.ndarray, np.ndarray]:
+        """``eval_episodes`` deterministic episodes; returns (returns [E], lengths [E])."""
+        cfg = self.cfg
+        returns, lengths = [], []
+        # Reseeded from (seed, evaluation index) so a resumed run evaluates on the same starts.
+        seed = (cfg.seed * 7919 + 1_000_003 * (self.evals + 1)) % 2**31
+        for ep in range(cfg.eval_episodes):
+            obs, _ = self.eval_env.reset(seed=seed if ep == 0 else None)
+            done, total, length = False, 0.0, 0
+            while not done:
+                obs, r, term, trunc, _ = self.eval_env.step(self.scaler.to_env(self.learner.act(obs)))
+                total += float(r)
+                length += 1
+                done = term or trunc
+            returns.append(total)
+            lengths.append(length)
+        self.evals += 1
+        return np.asarray(returns), np.asarray(lengths)
+
+    def evaluate_row(self, sps: float) -> dict:
+        returns, lengths = self.evaluate()
+        row = {
+            "eval_return": float(returns.mean()),
+            "eval_return_std": float(returns.std()),
+            "eval_length": float(lengths.mean()),
+            "train_return": float(np.mean(self.train_returns)) if self.train_returns else None,
+            "episodes": float(self.episodes),
+            "updates": float(self.learner.updates),
+            "sps": float(sps),
+        }
+        row.update(self.agg.means())
+        self.train_returns.clear()
+        for hook in self.hooks:
+            row.update(hook.on_eval(self, row) or {})
+        return row
+
+    # -- checkpoints --------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to continue: networks, optimisers, buffer, RNG states, counters."""
+        return {
+            "cfg": self.cfg.to_dict(),
+            "learner": self.learner.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "diag_rng": self.diag_rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "counters": {"step": self.step, "episodes": self.episodes, "evals": self.evals},
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue from a checkpoint; the training env starts a fresh episode, so the stored
+        episode in progress is cut by a truncation (its bootstrap is kept, DESIGN §1)."""
+        self.learner.load_state_dict(d["learner"])
+        self.buffer.load_state_dict(d["buffer"])
+        self.buffer.mark_truncated()
+        self.rng.bit_generator.state = d["rng"]
+        self.diag_rng.bit_generator.state = d["diag_rng"]
+        torch.set_rng_state(d["torch_rng"])
+        c = d["counters"]
+        self.step, self.episodes, self.evals = c["step"], c["episodes"], c["evals"]
+        self.obs, _ = self.env.reset(seed=(self.cfg.seed + 31 * self.step) % 2**31)
+        self.ep_return, self.ep_len = 0.0, 0
+        self.agg = Aggregator()
+        self.train_returns = []
+
+    def close(self) -> None:
+        self.env.close()
+        self.eval_env.close()

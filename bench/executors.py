@@ -1,0 +1,100 @@
+"""Executors: where the runs of a grid execute.
+
+``Executor.run(specs, db_url, results_dir, on_event) -> dict[run_id, status]`` is the whole
+interface; the harness (``bench run``) does not care whether runs go to local processes or,
+in a later issue, to a Ray cluster.
+
+:class:`LocalExecutor` starts one fresh *spawned* process per run, at most ``workers`` at a
+time (each with ``torch.set_num_threads(1)``). A process per run isolates hard crashes: a run
+whose process dies (segfault, SIGKILL, out of memory) is marked ``failed`` and the others go on.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+from collections.abc import Callable
+from typing import Protocol
+
+from bench.runs import RunSpec, execute
+
+Event = tuple  # (run_id, kind, step, total, last_return)
+
+
+class Executor(Protocol):
+    def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
+            on_event: Callable[[Event], None]) -> dict[str, str]: ...
+
+
+def _worker(spec: RunSpec, db_url: str, results_dir: str, events) -> None:
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    execute(spec, db_url, results_dir, events)
+
+
+class LocalExecutor:
+    """Runs on this machine, ``workers`` processes at a time."""
+
+    def __init__(self, workers: int):
+        self.workers = max(1, workers)
+        self.ctx = mp.get_context("spawn")
+
+    def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
+            on_event: Callable[[Event], None]) -> dict[str, str]:
+        from bench.storage import Store
+
+        store = Store(db_url)
+        events = self.ctx.Queue()
+        pending = list(specs)
+        active: dict[str, mp.Process] = {}
+        statuses: dict[str, str] = {}
+
+        def drain(timeout: float) -> None:
+            try:
+                ev = events.get(timeout=timeout)
+            except queue.Empty:
+                return
+            while True:
+                on_event(ev)
+                if ev[1] in ("done", "failed", "diverged"):
+                    statuses[ev[0]] = ev[1]
+                try:
+                    ev = events.get_nowait()
+                except queue.Empty:
+                    return
+
+        try:
+            while pending or active:
+                while pending and len(active) < self.workers:
+                    spec = pending.pop(0)
+                    proc = self.ctx.Process(target=_worker, args=(spec, db_url, results_dir, events),
+                                            name=f"overbench-{spec.run_id}", daemon=False)
+                    proc.start()
+                    active[spec.run_id] = proc
+                drain(0.2)
+                for run_id, proc in list(active.items()):
+                    if proc.is_alive():
+                        continue
+                    proc.join()
+                    del active[run_id]
+                    drain(0.0)
+                    if run_id not in statuses:
+                        row = store.get_run(run_id) or {}
+                        status = row.get("status")
+                        if status not in ("done", "failed", "diverged"):
+                            message = f"worker process died (exit code {proc.exitcode})"
+                            store.mark_failed(run_id, message, step=row.get("step"))
+                            status = "failed"
+                        statuses[run_id] = status
+                        on_event((run_id, status, row.get("step") or 0, None, None))
+        except KeyboardInterrupt:
+            for proc in active.values():
+                proc.terminate()
+            for proc in active.values():
+                proc.join(timeout=5)
+            raise
+        return statuses
+
+
+EXECUTORS = {"local": LocalExecutor}

@@ -1,0 +1,150 @@
+"""Runs: the grid (suite × algorithms × seeds), run ids, and executing one run in a worker.
+
+A run is identified by a deterministic id built from its algorithm, env, seed and a hash of its
+full config, so re-running the same command finds the same runs: finished ones are skipped,
+unfinished ones continue from their last checkpoint (``results/runs/<run-id>/checkpoint.pt``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import socket
+import tempfile
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+from algorithms.config import Config
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One cell of the grid: what a worker needs to execute (and resume) a run."""
+
+    run_id: str
+    algo: str
+    env: str
+    seed: int
+    config: dict
+    suite: str | None = None
+
+
+def run_id_for(algo: str, env: str, seed: int, config: dict) -> str:
+    digest = hashlib.sha1(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    return f"{algo}__{env}__s{seed}__{digest}"
+
+
+def make_grid(algos: list[tuple[str, Config]], envs: list[str], seeds: list[int],
+              suite: str | None = None) -> list[RunSpec]:
+    """Expand algorithms × envs × seeds into :class:`RunSpec` s (env-major, seeds innermost)."""
+    specs = []
+    for env in envs:
+        for algo, base in algos:
+            for seed in seeds:
+                cfg = dataclasses.replace(base, seed=seed).to_dict()
+                specs.append(RunSpec(run_id_for(algo, env, seed, cfg), algo, env, seed, cfg, suite))
+    return specs
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("overbench", "torch", "numpy", "gymnasium", "pybullet", "mujoco", "stable-baselines3"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+# -- checkpoints -------------------------------------------------------------------------------
+def run_dir(results_dir: str | Path, run_id: str) -> Path:
+    return Path(results_dir) / "runs" / run_id
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write atomically: a temp file in the same directory, then ``os.replace``."""
+    import torch
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".ckpt-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: Path) -> dict | None:
+    import torch
+
+    if not path.exists():
+        return None
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+# -- executing one run (inside a worker process) -------------------------------------------------
+def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
+    """Train one run to completion (or resume it); return its final status.
+
+    ``events`` is an optional queue receiving ``(run_id, kind, step, total, last_return)``
+    tuples for the live view. Exceptions are caught: the run is marked ``failed`` (or
+    ``diverged``) with the message and step, and the grid goes on.
+    """
+    import torch
+
+    from algorithms.trainer import Diverged, Trainer
+    from bench.storage import Store
+
+    torch.set_num_threads(1)
+    store = Store(db_url)
+    cfg = Config.from_dict(spec.config)
+    ckpt_path = run_dir(results_dir, spec.run_id) / "checkpoint.pt"
+
+    def emit(kind: str, step: int, ret: float | None = None) -> None:
+        if events is not None:
+            events.put((spec.run_id, kind, step, cfg.total_steps, ret))
+
+    trainer = None
+    try:
+        store.mark_running(spec.run_id, host=socket.gethostname(), versions=package_versions())
+        trainer = Trainer(cfg, spec.env)
+        state = load_checkpoint(ckpt_path)
+        if state is not None:
+            trainer.load_state_dict(state)
+        store.truncate_metrics(spec.run_id, after_step=trainer.step)
+        store.set_step(spec.run_id, trainer.step)
+        emit("start", trainer.step)
+
+        def on_eval(step: int, row: dict) -> None:
+            store.log_metrics(spec.run_id, step, row)
+            save_checkpoint(ckpt_path, trainer.state_dict())
+            store.set_step(spec.run_id, step)
+            emit("eval", step, row["eval_return"])
+
+        trainer.train(on_eval=on_eval, on_progress=lambda step, ret: emit("progress", step, ret))
+        store.mark_done(spec.run_id)
+        emit("done", trainer.step)
+        return "done"
+    except Diverged as exc:
+        store.mark_failed(spec.run_id, str(exc), status="diverged", step=exc.step)
+        emit("diverged", exc.step)
+        return "diverged"
+    except Exception as exc:  # noqa: BLE001 - isolate the failure to this run
+        step = trainer.step if trainer is not None else 0
+        message = f"{type(exc).__name__}: {exc}"
+        store.mark_failed(spec.run_id, message + "\n" + traceback.format_exc(limit=8), step=step)
+        emit("failed", step)
+        return "failed"
+    finally:
+        if trainer is not None:
+            trainer.close()
