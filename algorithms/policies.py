@@ -94,7 +94,7 @@ class EntropyPolicy(nn.Module):
         a, logp = self.actor(obs_BO)
         q = critics(obs_BO, a).min(dim=0).values
         self._logp = logp.detach()
-        return (self.alpha * logp - q).mean(), {"entropy": float(-logp.mean())}
+        return (self.alpha * logp - q).mean(), {"entropy": -logp.detach().mean().item()}
 
     def step(self, loss: torch.Tensor) -> None:
         self.opt.zero_grad(set_to_none=True)

@@ -66,14 +66,25 @@ class AlgoSpec:
     def family(self) -> str:
         return FAMILY_NAMES[self.base]
 
-    def describe(self) -> str:
-        cfg = BASES[self.base]
+    @property
+    def backup_text(self) -> str:
         if self.mixture == "fixed":
-            backup = "1-step" if self.n == 1 else f"{self.n}-step"
-        else:
-            backup = f"{self.mixture} over k={'2' if self.mixture == 'avg1' else '1'}..{self.n}"
-        crit = "1" if cfg.critics == 1 else "2 (clipped min)"
-        return f"{self.family} policy, {crit} critic(s), {backup} backup"
+            return "1-step" if self.n == 1 else f"{self.n}-step"
+        return f"{self.mixture} of k={'2' if self.mixture == 'avg1' else '1'}..{self.n}"
+
+    def describe(self) -> str:
+        """One line in the paper's vocabulary."""
+        if self.base == "ddpg":
+            if self.n == 1 and self.mixture == "fixed":
+                return "DDPG: 1-step target, one critic (Lillicrap et al. 2016)"
+            if self.mixture == "fixed":
+                return f"MDDPG({self.n}): {self.n}-step bootstrapped target (paper Eq. n-step)"
+            return f"MMDDPG({self.n}-{self.mixture.replace('avg1', 'avg-1')}): mixed multi-step target (paper Eq. mixed)"
+        base = {"td3": "TD3: twin critics, clipped min, target smoothing, delayed actor (Fujimoto et al. 2018)",
+                "sac": "SAC: squashed Gaussian policy, entropy bonus, twin critics (Haarnoja et al. 2018)"}[self.base]
+        if self.n == 1 and self.mixture == "fixed":
+            return base
+        return f"{base.split(':')[0]} with a {self.backup_text} backup"
 
 
 def parse(algo_id: str) -> AlgoSpec:
@@ -127,8 +138,8 @@ def listing() -> list[dict]:
         spec = parse(algo_id)
         cfg = spec.config()
         rows.append({"id": spec.id, "family": spec.family, "critics": cfg.critics,
-                     "backup": spec.describe().split(", ")[-1], "description": spec.describe()})
+                     "backup": spec.backup_text, "description": spec.describe()})
     for algo_id in MODEL_BASED:
         rows.append({"id": algo_id, "family": "model-based", "critics": "-", "backup": "model expansion",
-                     "description": "not implemented yet (P3 issue)"})
+                     "description": "model-based value expansion: not implemented yet (P3 issue)"})
     return rows

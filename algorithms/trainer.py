@@ -115,8 +115,11 @@ class Trainer:
         on_eval: Callable[[int, dict], None] | None = None,
         on_progress: Callable[[int, float | None], None] | None = None,
         progress_every: int = 500,
+        stop: Callable[[int, dict], bool] | None = None,
     ) -> list[dict]:
         """Run until ``total_steps``; call ``on_eval(step, row)`` after every evaluation.
+
+        ``stop(step, row)``, if given, is asked after every evaluation whether to end early.
 
         Returns the metrics rows of this call. Raises :class:`Diverged` on a NaN/inf loss.
         """
@@ -134,6 +137,8 @@ class Trainer:
                 rows.append(row)
                 if on_eval is not None:
                     on_eval(self.step, row)
+                if stop is not None and stop(self.step, row):
+                    break
             if on_progress is not None and (self.step % progress_every == 0 or self.step == cfg.total_steps):
                 on_progress(self.step, last_return)
         return rows
@@ -175,7 +180,11 @@ class Trainer:
         cfg = self.cfg
         idx = self.diag_rng.integers(0, len(self.buffer), cfg.batch_size)
         batch = self.buffer.windows(idx, cfg.diag_n, cfg.gamma)
-        means = self.learner.backups(batch, tuple(range(1, cfg.diag_n + 1))).mean(dim=0).tolist()
+        # TD3 smoothing and SAC sampling draw from torch's global RNG: give the diagnostic its own
+        # stream (seeded from diag_rng) and restore the learning stream afterwards.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(self.diag_rng.integers(2**63)))
+            means = self.learner.backups(batch, tuple(range(1, cfg.diag_n + 1))).mean(dim=0).tolist()
         for k, v in enumerate(means, start=1):
             self.agg.add(f"diag_backup_{k}", v)
 

@@ -144,7 +144,10 @@ def cmd_run(args, console: Console) -> int:
     from bench.storage import Store
 
     if args.resume and not (args.suite or args.envs or args.algos):
-        store = Store(args.db or default_db(args.out))
+        db = args.db or default_db(args.out)
+        if db.startswith("sqlite:///") and not os.path.exists(db[len("sqlite:///"):]):
+            raise BadInput(f"no database at {db} to resume (run `bench run` first or pass --db)")
+        store = Store(db)
         grid = [RunSpec(r["id"], r["algo"], r["env"], r["seed"], r["config"], r.get("suite"))
                 for r in store.runs(status=("queued", "running", "failed"))]
     else:

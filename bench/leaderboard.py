@@ -39,6 +39,8 @@ class Cell:
 def curves(frame: pd.DataFrame, metric: str = "eval_return") -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
     """(env, algo) -> (steps [E], curves [seeds, E]) on the evaluation steps all seeds share."""
     out = {}
+    if metric not in frame:  # no finished run has logged it (e.g. every run failed)
+        return out
     frame = frame.dropna(subset=[metric])
     for (env, algo), group in frame.groupby(["env", "algo"], sort=True):
         wide = group.pivot_table(index="run_id", columns="step", values=metric).dropna(axis=1)

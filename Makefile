@@ -1,0 +1,38 @@
+# overbench — the two set-up commands.
+#   make run   creates .venv (if missing), installs, runs a short real pybullet benchmark, prints its leaderboard
+#   make test  same venv, whole test suite
+VENV    ?= .venv
+PYTHON  ?= python3
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.overbench-installed
+# pip prints one "Location ... is ignored" warning per package on some machines; keep installs quiet.
+PIP     := $(PY) -m pip --disable-pip-version-check -q
+
+QUICK_ALGOS ?= ddpg,mmddpg-8-avg,td3
+QUICK_STEPS ?= 5000
+QUICK_OUT   ?= results/quickstart
+
+.PHONY: run test install clean-quickstart
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@echo "installing overbench into $(VENV) (torch==2.13.0 first, so no other torch is pulled) ..."
+	@$(PIP) install torch==2.13.0 2>&1 | grep -v "is ignored" || true
+	@$(PY) -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
+	@$(PIP) install -e ".[dev]" 2>&1 | grep -v "is ignored" || true
+	@$(PY) -c "import torch, bench, algorithms, suites, stable_baselines3, pybullet_envs_gymnasium" 2>/dev/null \
+		|| (echo "install failed: see the pip output above"; exit 1)
+	@touch $(STAMP)
+
+run: $(STAMP)
+	@$(VENV)/bin/bench run --suite pybullet --algos $(QUICK_ALGOS) --seeds 1 --steps $(QUICK_STEPS) \
+		--eval-every 2500 --out $(QUICK_OUT) \
+		--set start_steps=1000 update_after=1000 eval_episodes=3
+
+test: $(STAMP)
+	@$(VENV)/bin/python -m pytest -q tests
+
+clean-quickstart:
+	rm -rf $(QUICK_OUT)

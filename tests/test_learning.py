@@ -1,0 +1,33 @@
+"""Tier-4 learning tests: one per family on Pendulum-v1 (random policy ≈ −1200).
+
+Each must reach a mean evaluation return ≥ −400 within 15,000 environment steps. A run stops
+at the first evaluation that reaches the threshold, so a passing test costs less than the cap.
+The overrides shorten only the warm-up (start_steps/update_after) and evaluation; the learners
+keep their DESIGN §2 defaults (300-300 networks, lr, γ, τ, batch 100, 1 update per step).
+"""
+
+import time
+
+import pytest
+import torch
+
+from algorithms.config import apply_overrides
+from algorithms.registry import parse
+from algorithms.trainer import Trainer
+
+THRESHOLD = -400.0
+OVERRIDES = ["total_steps=15000", "start_steps=1000", "update_after=1000", "eval_every=2500",
+             "eval_episodes=5", "diag_every=0"]
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac", "mmddpg-3-avg"])
+def test_reaches_threshold_on_pendulum(algo):
+    torch.set_num_threads(1)
+    cfg = apply_overrides(parse(algo).config(), OVERRIDES)
+    trainer = Trainer(cfg, "Pendulum-v1")
+    t0 = time.perf_counter()
+    rows = trainer.train(stop=lambda step, row: row["eval_return"] >= THRESHOLD)
+    trainer.close()
+    best = max(r["eval_return"] for r in rows)
+    print(f"{algo}: best eval return {best:.1f} at step {trainer.step} in {time.perf_counter() - t0:.0f}s")
+    assert best >= THRESHOLD, f"{algo} reached only {best:.1f} in {trainer.step} steps"

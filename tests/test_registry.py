@@ -1,0 +1,156 @@
+"""Registry ids and sets of DESIGN §2, and typed ``--set`` overrides (algorithms.registry / config)."""
+
+import dataclasses
+
+import pytest
+
+from algorithms.config import Config, ConfigError, apply_overrides
+from algorithms.registry import SETS, VALID_FORMS, AlgoSpec, UnknownAlgorithm, expand, listing, parse
+
+# id -> the preset fields it must set (critics, n, mixture, target_smoothing, policy_delay, policy)
+DDPG = dict(critics=1, target_smoothing=False, policy_delay=1, policy="deterministic")
+TD3 = dict(critics=2, target_smoothing=True, policy_delay=2, policy="deterministic")
+SAC = dict(critics=2, target_smoothing=False, policy_delay=1, policy="gaussian")
+PRESETS = {
+    "ddpg": dict(DDPG, n=1, mixture="fixed"),
+    "mddpg-1": dict(DDPG, n=1, mixture="fixed"),
+    "mddpg-3": dict(DDPG, n=3, mixture="fixed"),
+    "mddpg-5": dict(DDPG, n=5, mixture="fixed"),
+    "ddpg-5": dict(DDPG, n=5, mixture="fixed"),
+    "mmddpg-8-avg": dict(DDPG, n=8, mixture="avg"),
+    "mmddpg-8-min": dict(DDPG, n=8, mixture="min"),
+    "mmddpg-8-avg1": dict(DDPG, n=8, mixture="avg1"),
+    "mmddpg-2-avg1": dict(DDPG, n=2, mixture="avg1"),
+    "mmddpg-1-avg": dict(DDPG, n=1, mixture="avg"),
+    "td3": dict(TD3, n=1, mixture="fixed"),
+    "td3-5": dict(TD3, n=5, mixture="fixed"),
+    "td3-8-avg": dict(TD3, n=8, mixture="avg"),
+    "sac": dict(SAC, n=1, mixture="fixed"),
+    "sac-8-avg": dict(SAC, n=8, mixture="avg"),
+}
+
+
+@pytest.mark.parametrize("algo_id", sorted(PRESETS))
+def test_preset_fields(algo_id):
+    spec = parse(algo_id)
+    assert isinstance(spec, AlgoSpec) and spec.id == algo_id
+    cfg = spec.config()
+    assert isinstance(cfg, Config) and cfg.algo == algo_id
+    for name, value in PRESETS[algo_id].items():
+        assert getattr(cfg, name) == value, name
+
+
+def test_presets_are_diffs_of_the_defaults():
+    default = Config()
+    assert parse("ddpg").config() == dataclasses.replace(default, algo="ddpg")
+    td3 = parse("td3").config()
+    assert (td3.target_noise, td3.target_noise_clip) == (0.2, 0.5)
+    changed = {f.name for f in dataclasses.fields(Config) if getattr(td3, f.name) != getattr(default, f.name)}
+    assert changed == {"algo", "critics", "target_smoothing", "policy_delay"}
+
+
+def test_ddpg_n_equals_mddpg_n():
+    a, b = parse("ddpg-5").config(), parse("mddpg-5").config()
+    assert (a.algo, b.algo) == ("ddpg-5", "mddpg-5")
+    assert dataclasses.replace(a, algo="x") == dataclasses.replace(b, algo="x")
+
+
+def test_case_insensitive():
+    spec = parse("MMDDPG-8-AVG")
+    assert spec == parse("mmddpg-8-avg")
+    assert spec.id == "mmddpg-8-avg" and spec.config().algo == "mmddpg-8-avg"
+    assert parse("  TD3 ").id == "td3"
+
+
+@pytest.mark.parametrize("bad", ["mmddpg-0-avg", "mmddpg-8-mean", "foo", "mmddpg-1-avg1", "mddpg",
+                                 "mddpg-0", "mmddpg-8", "mddpg-5-avg", "td3-x", ""])
+def test_malformed_ids_raise_one_line(bad):
+    with pytest.raises(UnknownAlgorithm) as exc:
+        parse(bad)
+    message = str(exc.value)
+    assert "\n" not in message
+    assert VALID_FORMS in message
+    for form in ("ddpg", "mddpg-<n>", "mmddpg-<n>", "td3", "sac"):
+        assert form in message
+
+
+@pytest.mark.parametrize("name", ["mve", "steve", "MVE"])
+def test_model_based_named_explicitly_raise(name):
+    with pytest.raises(UnknownAlgorithm) as exc:
+        parse(name)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(UnknownAlgorithm):
+        expand(name, skip_unavailable=True)
+    with pytest.raises(UnknownAlgorithm):
+        expand(["ddpg", name], skip_unavailable=True)
+
+
+def test_sets():
+    assert SETS["paper"] == ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve")
+    all_ids = [s.id for s in expand("all", skip_unavailable=True)]
+    assert all_ids == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mddpg-3", "mddpg-5", "mmddpg-8-min",
+                       "mmddpg-8-avg1"]
+    assert [s.id for s in expand("paper", skip_unavailable=True)] == ["mmddpg-8-avg", "ddpg", "td3", "sac"]
+    with pytest.raises(UnknownAlgorithm):
+        expand("all")  # without skip_unavailable the model-based members raise
+
+
+def test_expand_lists_dedup_and_case():
+    specs = expand("DDPG, td3,ddpg,mmddpg-8-AVG")
+    assert [s.id for s in specs] == ["ddpg", "td3", "mmddpg-8-avg"]
+    assert [s.id for s in expand(["sac", "paper"], skip_unavailable=True)] == [
+        "sac", "mmddpg-8-avg", "ddpg", "td3"]
+    with pytest.raises(UnknownAlgorithm):
+        expand(" , ")
+
+
+def test_listing_rows_parse():
+    rows = listing()
+    ids = [r["id"] for r in rows]
+    assert {"ddpg", "mddpg-3", "mmddpg-8-avg", "td3", "sac", "mve", "steve"} <= set(ids)
+    for row in rows:
+        if row["family"] != "model-based":
+            assert parse(row["id"]).config().critics == row["critics"]
+
+
+# ---------------------------------------------------------------- typed overrides
+
+
+def test_apply_overrides_types():
+    cfg = apply_overrides(parse("mmddpg-8-avg").config(), ["n=5", "batch_size=256"])
+    assert cfg.n == 5 and isinstance(cfg.n, int)
+    assert cfg.batch_size == 256 and isinstance(cfg.batch_size, int)
+    assert cfg.mixture == "avg" and cfg.algo == "mmddpg-8-avg"
+    cfg = apply_overrides(Config(), {"hidden": "64,64", "gamma": "0.9", "autotune_alpha": "false",
+                                     "total_steps": "1e6", "policy": "gaussian"})
+    assert cfg.hidden == (64, 64) and cfg.gamma == 0.9 and cfg.autotune_alpha is False
+    assert cfg.total_steps == 1_000_000 and isinstance(cfg.total_steps, int) and cfg.policy == "gaussian"
+
+
+def test_apply_overrides_does_not_mutate():
+    base = Config()
+    apply_overrides(base, ["n=5"])
+    assert base.n == 1
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    (["nsteps=5"], "unknown key 'nsteps'"),
+    (["batch_size=abc"], "expected int"),
+    (["batch_size=1.5"], "expected int"),
+    (["gamma=high"], "expected float"),
+    (["autotune_alpha=maybe"], "expected bool"),
+    (["n"], "key=value"),
+    (["n=0"], "n must be >= 1"),
+    (["mixture=mean"], "mixture must be one of"),
+])
+def test_apply_overrides_errors_one_line(overrides, needle):
+    with pytest.raises(ConfigError) as exc:
+        apply_overrides(Config(), overrides)
+    message = str(exc.value)
+    assert needle in message and "\n" not in message
+
+
+def test_unknown_key_lists_valid_keys():
+    with pytest.raises(ConfigError) as exc:
+        apply_overrides(Config(), ["foo=1"])
+    assert "batch_size" in str(exc.value) and "mixture" in str(exc.value)
