@@ -95,7 +95,7 @@ class Config:
     seed: int = 0
     """Seed of numpy, torch and the environments."""
 
-    def validate(self) -> "Config":
+    def validate(self) -> Config:
         """Raise :class:`ConfigError` for values no learner accepts; return self."""
         checks = [
             (self.policy in ("deterministic", "gaussian"), "policy must be 'deterministic' or 'gaussian'"),
@@ -125,7 +125,7 @@ class Config:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Config":
+    def from_dict(cls, d: dict) -> Config:
         known = {f.name for f in dataclasses.fields(cls)}
         d = {k: v for k, v in d.items() if k in known}
         if "hidden" in d:
@@ -194,4 +194,4 @@ def apply_overrides(cfg: Config, overrides: dict[str, str] | list[str]) -> Confi
     return dataclasses.replace(cfg, **changes).validate()
 
 
-__all__ = ["Config", "ConfigError", "MIXTURES", "apply_overrides", "field_docs"]
+__all__ = ["MIXTURES", "Config", "ConfigError", "apply_overrides", "field_docs"]

@@ -69,43 +69,57 @@ class ActorCritic:
             lambda s: self.policy.bootstrap_value(self.critics, s),
         )
 
-    # -- one update ---------------------------------------------------------------------
+    # -- one update: four phases, each a method an instrument can wrap (bench profile) ------
     def update(self, batch: Windows) -> UpdateStats:
         """One critic update (and, every ``policy_delay``, one actor update and target sync).
 
         ``batch`` must hold windows of length ≥ n (``buffer.sample(B, n, γ)``).
         """
-        cfg = self.cfg
         obs, act = to_tensor(batch.obs), to_tensor(batch.action)
-        q_hat_BK = self.backups(batch, self.backup.ks)
-        target_B = self.backup.combine(q_hat_BK)
-
-        q_CB = self.critics(obs, act)
-        critic_loss = ((q_CB - target_B) ** 2).mean(dim=1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        q_hat_BK, target_B = self.compute_targets(batch)
+        critic_loss, q_CB = self.critic_step(obs, act, target_B)
         self.updates += 1
-
         stats = UpdateStats(
-            critic_loss=critic_loss.item(),
+            critic_loss=critic_loss,
             q_mean=q_CB[0].mean().item(),
-            target_mean=float(target_B.mean()),
-            backups={k: float(v) for k, v in zip(self.backup.ks, q_hat_BK.mean(dim=0).tolist())},
+            target_mean=target_B.mean().item(),
+            backups=dict(zip(self.backup.ks, q_hat_BK.mean(dim=0).tolist())),
         )
-        if self.updates % cfg.policy_delay == 0:
-            self.critics.requires_grad_(False)  # the actor step must not touch critic weights
-            actor_loss, extra = self.policy.loss(self.critics, obs)
-            self.policy.step(actor_loss)
-            self.critics.nets.requires_grad_(True)
-            polyak(self.critics.nets, self.critics.targets, cfg.tau)
-            self.policy.sync_targets(cfg.tau)
+        if self.updates % self.cfg.policy_delay == 0:
+            stats.actor_loss, stats.entropy = self.actor_step(obs)
             stats.actor_updated = True
-            stats.actor_loss = actor_loss.item()
-            stats.entropy = extra.get("entropy")
-        if cfg.policy == "gaussian":
-            stats.alpha = float(self.policy.alpha)
+            self.sync_targets()
+        if self.cfg.policy == "gaussian":
+            stats.alpha = self.policy.alpha.item()
         return stats
+
+    def compute_targets(self, batch: Windows) -> tuple[torch.Tensor, torch.Tensor]:
+        """(k-step backups Q̂^(k) [B, K] for k in the rule's ks, mixed target Q̂ [B]); no gradient."""
+        q_hat_BK = self.backups(batch, self.backup.ks)
+        return q_hat_BK, self.backup.combine(q_hat_BK)
+
+    def critic_step(self, obs_BO: torch.Tensor, act_BA: torch.Tensor, target_B: torch.Tensor
+                    ) -> tuple[float, torch.Tensor]:
+        """L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²; one Adam step. Returns (loss, Q [C, B] detached)."""
+        q_CB = self.critics(obs_BO, act_BA)
+        loss = ((q_CB - target_B) ** 2).mean(dim=1).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_opt.step()
+        return loss.item(), q_CB.detach()
+
+    def actor_step(self, obs_BO: torch.Tensor) -> tuple[float, float | None]:
+        """One policy step with the critics frozen. Returns (actor loss, entropy or None)."""
+        self.critics.requires_grad_(False)  # the actor step must not touch critic weights
+        loss, extra = self.policy.loss(self.critics, obs_BO)
+        self.policy.step(loss)
+        self.critics.nets.requires_grad_(True)
+        return loss.item(), extra.get("entropy")
+
+    def sync_targets(self) -> None:
+        """θ⁻ ← (1−τ)θ⁻ + τθ for critics and (if any) the target actor."""
+        polyak(self.critics.nets, self.critics.targets, self.cfg.tau)
+        self.policy.sync_targets(self.cfg.tau)
 
     # -- acting -------------------------------------------------------------------------
     def act(self, obs_O: np.ndarray) -> np.ndarray:

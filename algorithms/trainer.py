@@ -9,8 +9,10 @@ Actions are kept in [-1, 1] everywhere inside and scaled per dimension to the en
 ``[low, high]`` only when stepping the env. Termination and truncation stay separate flags
 from ``env.step`` to the buffer. The learner returns :class:`UpdateStats`; the trainer
 aggregates them into one metrics row per evaluation. Hooks (instruments, later issues) see
-every update and may add columns to the row: ``hook.on_update(trainer, stats)``,
-``hook.on_eval(trainer, row)``.
+every transition and update and may add columns to the row:
+``hook.on_step(trainer, obs, action, reward, next_obs, terminated, truncated)``,
+``hook.on_update(trainer, stats)``, ``hook.on_eval(trainer, row) -> dict | None``.
+Missing hook methods are skipped.
 """
 
 from __future__ import annotations
@@ -101,6 +103,8 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.diag_rng = np.random.default_rng(cfg.seed + 7)  # diagnostics never perturb learning
         self.hooks = list(hooks)
+        self._step_hooks = [h for h in self.hooks if hasattr(h, "on_step")]
+        self._update_hooks = [h for h in self.hooks if hasattr(h, "on_update")]
         self.step = 0
         self.episodes = 0
         self.evals = 0
@@ -151,6 +155,8 @@ class Trainer:
             action = self.learner.explore(self.obs, self.rng)
         next_obs, reward, terminated, truncated, _ = self.env.step(self.scaler.to_env(action))
         self.buffer.add(self.obs, action, float(reward), next_obs, bool(terminated), bool(truncated))
+        for hook in self._step_hooks:
+            hook.on_step(self, self.obs, action, float(reward), next_obs, bool(terminated), bool(truncated))
         self.step += 1
         self.ep_return += float(reward)
         self.ep_len += 1
@@ -172,7 +178,7 @@ class Trainer:
             self.agg.add_stats(stats)
             if cfg.diag_every and self.learner.updates % cfg.diag_every == 0:
                 self.diagnose()
-            for hook in self.hooks:
+            for hook in self._update_hooks:
                 hook.on_update(self, stats)
 
     def diagnose(self) -> None:
@@ -222,7 +228,8 @@ class Trainer:
         row.update(self.agg.means())
         self.train_returns.clear()
         for hook in self.hooks:
-            row.update(hook.on_eval(self, row) or {})
+            if hasattr(hook, "on_eval"):
+                row.update(hook.on_eval(self, row) or {})
         return row
 
     # -- checkpoints --------------------------------------------------------------------

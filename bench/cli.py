@@ -196,11 +196,10 @@ COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard}
 
 
 def main(argv: list[str] | None = None) -> int:
+    import suites
     from algorithms.config import ConfigError
     from algorithms.registry import UnknownAlgorithm
     from bench.storage import BadDatabaseURL
-
-    import suites
 
     bad_input = (BadInput, ConfigError, UnknownAlgorithm, BadDatabaseURL, suites.UnknownSuite, suites.UnknownEnv)
     console = Console()

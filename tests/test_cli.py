@@ -1,0 +1,319 @@
+"""End-to-end tests of the ``bench`` command line (DESIGN §4–5) at tiny budgets.
+
+Every test works in its own ``tmp_path`` and passes ``--out <tmp>/res``, so the database is
+``<tmp>/res/overbench.db`` and checkpoints land in ``<tmp>/res/runs/<run-id>/``. ``bench`` runs as a
+subprocess (``python -m bench.cli``), as a user would run it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import sqlalchemy as sa
+
+from algorithms import registry
+from algorithms.config import apply_overrides
+from bench.executors import LocalExecutor
+from bench.runs import make_grid
+from bench.storage import Store, metrics_table
+
+OVERRIDES = ["start_steps=100", "update_after=100", "eval_episodes=1", "batch_size=32", "hidden=64,64"]
+TINY = ["--steps", "600", "--eval-every", "200", "--set", *OVERRIDES]
+"""600 steps, evaluations at 200/400/600, a small network: a few seconds per run."""
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+def _env() -> dict:
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    env.update(COLUMNS="250", OMP_NUM_THREADS="1", NO_COLOR="1")  # wide, plain rich output
+    return env
+
+
+def bench(cwd: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], cwd=cwd, env=_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def start_bench(cwd: Path, *args: str) -> subprocess.Popen:
+    """Start ``bench`` in its own session (process group), so the whole tree can be killed at once."""
+    return subprocess.Popen([sys.executable, "-m", "bench.cli", *args], cwd=cwd, env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def db_url(out: Path) -> str:
+    return f"sqlite:///{out / 'overbench.db'}"
+
+
+def eval_steps(store: Store, run_id: str) -> list[int]:
+    """The steps of every ``eval_return`` row of a run, in step order (duplicates would show)."""
+    m = metrics_table
+    q = sa.select(m.c.step).where(m.c.run_id == run_id, m.c.name == "eval_return").order_by(m.c.step)
+    with store.engine.connect() as conn:
+        return [int(s) for s in conn.execute(q).scalars()]
+
+
+def metric_rows(store: Store) -> int:
+    with store.engine.connect() as conn:
+        return int(conn.execute(sa.select(sa.func.count()).select_from(metrics_table)).scalar_one())
+
+
+def wait_for(predicate, timeout: float, proc: subprocess.Popen | None = None, what: str = "") -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        if proc is not None and proc.poll() is not None:
+            out, err = proc.communicate()
+            pytest.fail(f"bench exited ({proc.returncode}) before {what}:\n{out}\n{err}")
+        time.sleep(0.2)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL ``bench`` and its workers (one process group), unless it has already exited."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    for pipe in (proc.stdout, proc.stderr):
+        if pipe is not None and not pipe.closed:
+            pipe.close()
+
+
+def worker_pids(parent: int) -> list[int]:
+    """Spawned multiprocessing workers (not the resource tracker) whose parent is ``parent``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent and "spawn_main" in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
+# ------------------------------------------------------------------------------------------------ bench list
+@pytest.mark.parametrize("what, expected", [
+    ("algos", ["ddpg", "td3", "sac", "mmddpg-8-avg", "mddpg-3", "paper"]),
+    ("suites", ["pybullet", "mujoco", "classic", "Pendulum-v1", "HopperBulletEnv-v0"]),
+    ("config", ["batch_size", "total_steps", "eval_every", "critic_lr", "mixture"]),
+])
+def test_list(tmp_path, what, expected):
+    r = bench(tmp_path, "list", what)
+    assert r.returncode == 0, r.stderr
+    for word in expected:
+        assert word in r.stdout, f"{word!r} missing from `bench list {what}`"
+    assert list(tmp_path.iterdir()) == []  # listing writes nothing
+
+
+# ------------------------------------------------------------------------------------------------ bench run
+def test_run_grid_then_rerun_skips_finished(tmp_path):
+    out = tmp_path / "res"
+    cmd = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg,td3", "--seeds", "2", "--workers", "2",
+           "--out", str(out), "--no-progress", *TINY]
+    r = bench(tmp_path, *cmd)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "4 to run" in r.stdout
+    assert "4 done, 0 failed" in r.stdout
+
+    store = Store(db_url(out))
+    runs = store.runs()
+    assert len(runs) == 4
+    assert {(row["algo"], row["seed"]) for row in runs} == {("ddpg", 0), ("ddpg", 1), ("td3", 0), ("td3", 1)}
+    for row in runs:
+        assert row["status"] == "done", row
+        assert row["env"] == "Pendulum-v1"
+        assert row["step"] == row["total_steps"] == 600
+        assert row["config"]["batch_size"] == 32 and row["config"]["hidden"] == [64, 64]
+        assert eval_steps(store, row["id"]) == [200, 400, 600]
+        assert (out / "runs" / row["id"] / "checkpoint.pt").is_file()
+
+    md, csv = (out / "leaderboard.md").read_text(), (out / "leaderboard.csv").read_text()
+    for text in (md, csv):
+        assert "ddpg" in text and "td3" in text and "Pendulum-v1" in text
+    assert csv.splitlines()[0] == "table,env,algo,mean,std,seeds"
+
+    rows_before = metric_rows(store)
+    again = bench(tmp_path, *cmd)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "0 to run, 4 already finished" in again.stdout
+    assert metric_rows(store) == rows_before
+    assert all(row["status"] == "done" for row in store.runs())
+    store.close()
+
+
+def test_sigkill_mid_run_then_resume(tmp_path):
+    out = tmp_path / "res"
+    cmd = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--seeds", "1", "--workers", "1",
+           "--steps", "3000", "--eval-every", "500", "--out", str(out), "--no-progress", "--set", *OVERRIDES]
+    proc = start_bench(tmp_path, *cmd)
+    try:
+        wait_for(lambda: (out / "overbench.db").exists(), 60, proc, "the database exists")
+        store = Store(db_url(out))
+        wait_for(lambda: len(store.runs()) == 1, 60, proc, "the run is registered")
+        run_id = store.runs()[0]["id"]
+        wait_for(lambda: len(eval_steps(store, run_id)) >= 2, 120, proc, "two evaluations")
+    finally:
+        kill_group(proc)
+    assert proc.returncode == -signal.SIGKILL
+
+    row = store.get_run(run_id)
+    assert row["status"] != "done"
+    killed_at = eval_steps(store, run_id)
+    assert 2 <= len(killed_at) < 6 and killed_at == [500 * (i + 1) for i in range(len(killed_at))]
+    assert (out / "runs" / run_id / "checkpoint.pt").is_file()
+
+    r = bench(tmp_path, "run", "--resume", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "1 to run" in r.stdout
+    row = store.get_run(run_id)
+    assert row["status"] == "done", row
+    assert row["step"] == 3000
+    assert eval_steps(store, run_id) == [500, 1000, 1500, 2000, 2500, 3000]
+    assert (out / "runs" / run_id / "checkpoint.pt").is_file()
+    assert len(store.runs()) == 1
+    store.close()
+
+
+def test_resume_without_database_is_bad_input(tmp_path):
+    r = bench(tmp_path, "run", "--resume", "--out", str(tmp_path / "res"))
+    assert r.returncode == 2
+    assert r.stderr.startswith("bench: error:") and "no database" in r.stderr
+    assert not (tmp_path / "res").exists()
+
+
+# ------------------------------------------------------------------------------------------------ bad input
+RUN = ["run", "--algos", "ddpg", "--envs", "Pendulum-v1", "--no-progress"]
+BAD_INPUT = {
+    "unknown suite": (["run", "--suite", "nosuch", "--algos", "ddpg"], ["nosuch", "pybullet", "mujoco", "classic"]),
+    "unknown env": (["run", "--envs", "NoSuchEnv-v0", "--algos", "ddpg"], ["NoSuchEnv-v0"]),
+    "discrete env": (["run", "--envs", "CartPole-v1", "--algos", "ddpg"], ["CartPole-v1", "Box"]),
+    "unknown algo": ([*RUN, "--algos", "foo"], ["'foo'", "ddpg", "mmddpg-<n>-{avg,min,avg1}", "td3"]),
+    "unknown mixture": ([*RUN, "--algos", "mmddpg-8-mean"], ["mean", "avg, min, avg1"]),
+    "steps 0": ([*RUN, "--steps", "0"], ["--steps"]),
+    "steps abc": ([*RUN, "--steps", "abc"], ["--steps", "abc"]),
+    "seeds -1": ([*RUN, "--seeds", "-1"], ["--seeds"]),
+    "workers 0": ([*RUN, "--workers", "0"], ["--workers"]),
+    "unknown --set key": ([*RUN, "--set", "nosuchkey=1"], ["nosuchkey", "batch_size", "critic_lr", "total_steps"]),
+    "bad --set value": ([*RUN, "--set", "batch_size=abc"], ["batch_size", "int"]),
+    "unusable --db": ([*RUN, "--db", "nosuch://x"], ["nosuch"]),
+    "no --suite/--envs": (["run", "--algos", "ddpg"], ["--suite", "classic"]),
+    "leaderboard format": (["leaderboard", "--format", "xml"], ["xml", "md", "csv"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUT))
+def test_bad_input_exits_2_with_one_line(tmp_path, case):
+    args, mentions = BAD_INPUT[case]
+    out = tmp_path / "res"
+    r = bench(tmp_path, *args, "--out", str(out), timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("bench: error: "), r.stderr
+    for word in mentions:
+        assert word in lines[0], f"{word!r} not in {lines[0]!r}"
+    assert r.stdout == ""
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------------------------------ failures
+def test_executor_isolates_a_failed_run(tmp_path):
+    out = tmp_path / "res"
+    cfg = apply_overrides(registry.parse("ddpg").config(), [*OVERRIDES, "total_steps=600", "eval_every=200"])
+    good, broken = make_grid([("ddpg", cfg)], ["Pendulum-v1", "NoSuchEnv-v0"], [0])
+    url = db_url(out)
+    store = Store(url)
+    for spec in (good, broken):
+        store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=spec.seed, config=spec.config,
+                         total_steps=spec.config["total_steps"])
+    events: list[tuple] = []
+    statuses = LocalExecutor(2).run([broken, good], url, str(out), events.append)
+
+    assert statuses == {good.run_id: "done", broken.run_id: "failed"}
+    bad_row, good_row = store.get_run(broken.run_id), store.get_run(good.run_id)
+    assert bad_row["status"] == "failed" and "NoSuchEnv-v0" in bad_row["error"]
+    assert bad_row["finished"] is not None
+    assert eval_steps(store, broken.run_id) == []
+    assert good_row["status"] == "done" and good_row["error"] is None
+    assert eval_steps(store, good.run_id) == [200, 400, 600]
+    assert (broken.run_id, "failed") in {(e[0], e[1]) for e in events}
+    assert (good.run_id, "done") in {(e[0], e[1]) for e in events}
+    store.close()
+
+
+def test_nan_loss_marks_run_diverged(tmp_path):
+    """A step size of 1e30 overflows the first update: diverged, exit 1, and a re-run skips it."""
+    out = tmp_path / "res"
+    cmd = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--out", str(out), "--no-progress",
+           *TINY, "critic_lr=1e30", "actor_lr=1e30"]
+    r = bench(tmp_path, *cmd)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    store = Store(db_url(out))
+    (row,) = store.runs()
+    assert row["status"] == "diverged", row
+    assert "diverged at step" in row["error"]
+    assert 100 <= row["step"] < 600
+    assert "0 done, 1 failed or diverged" in r.stdout
+    assert f"diverged {row['id']}: diverged at step" in r.stdout
+    assert (out / "leaderboard.md").is_file() and (out / "leaderboard.csv").is_file()  # empty, but written
+
+    again = bench(tmp_path, *cmd)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "0 to run, 1 already finished" in again.stdout
+    store.close()
+
+
+def test_killed_worker_fails_alone_and_exit_code_is_1(tmp_path):
+    """A hard crash of one run's process (SIGKILL) marks only that run failed; the grid goes on."""
+    out = tmp_path / "res"
+    cmd = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--seeds", "2", "--workers", "1",
+           "--out", str(out), "--no-progress", *TINY]
+    proc = start_bench(tmp_path, *cmd)
+    try:
+        wait_for(lambda: (out / "overbench.db").exists(), 60, proc, "the database exists")
+        store = Store(db_url(out))
+
+        def first_running() -> bool:
+            return any(row["seed"] == 0 and row["status"] == "running" for row in store.runs())
+
+        wait_for(first_running, 60, proc, "seed 0 is running")
+        wait_for(lambda: len(worker_pids(proc.pid)) == 1, 30, proc, "its worker process")
+        (victim,) = worker_pids(proc.pid)
+        os.kill(victim, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        kill_group(proc)
+    assert proc.returncode == 1, stdout + stderr
+    assert "Traceback" not in stderr
+
+    by_seed = {row["seed"]: row for row in store.runs()}
+    assert by_seed[0]["status"] == "failed" and "worker process died" in by_seed[0]["error"]
+    assert by_seed[1]["status"] == "done"
+    assert eval_steps(store, by_seed[1]["id"]) == [200, 400, 600]
+    assert "1 done, 1 failed or diverged" in stdout
+    assert f"failed {by_seed[0]['id']}: worker process died" in stdout
+    leaderboard = (out / "leaderboard.md").read_text()
+    assert "ddpg" in leaderboard and "Pendulum-v1" in leaderboard
+
+    # the same command retries the failed run and skips the finished one
+    again = bench(tmp_path, *cmd)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "1 to run, 1 already finished" in again.stdout
+    assert {row["status"] for row in store.runs()} == {"done"}
+    assert eval_steps(store, by_seed[0]["id"]) == [200, 400, 600]
+    store.close()
