@@ -115,6 +115,11 @@ class Config:
             (self.updates_per_step > 0, "updates_per_step must be > 0"),
             (len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden must list positive sizes"),
             (self.diag_n >= 1, "diag_n must be >= 1"),
+            (min(self.actor_lr, self.critic_lr, self.alpha_lr) > 0, "learning rates must be > 0"),
+            (min(self.act_noise, self.target_noise, self.target_noise_clip) >= 0, "noise scales must be >= 0"),
+            (min(self.start_steps, self.update_after, self.max_episode_steps, self.diag_every) >= 0,
+             "start_steps, update_after, max_episode_steps and diag_every must be >= 0"),
+            (self.alpha > 0, "alpha must be > 0"),
         ]
         for ok, message in checks:
             if not ok:

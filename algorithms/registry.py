@@ -107,7 +107,19 @@ def parse(algo_id: str) -> AlgoSpec:
     mix = mix or "fixed"
     if n < 1 or (mix == "avg1" and n < 2):
         raise UnknownAlgorithm(f"malformed algorithm {algo_id!r}; valid forms: {VALID_FORMS}")
-    return AlgoSpec(id=text, base=base, n=n, mixture=mix)
+    return AlgoSpec(id=canonical_id(base, n, mix), base=base, n=n, mixture=mix)
+
+
+def canonical_id(base: str, n: int, mixture: str) -> str:
+    """One spelling per algorithm (``ddpg-5`` -> ``mddpg-5``, ``mmddpg-08-avg`` -> ``mmddpg-8-avg``),
+    so equal configs get equal run ids."""
+    if base == "ddpg":
+        if mixture != "fixed":
+            return f"mmddpg-{n}-{mixture}"
+        return "ddpg" if n == 1 else f"mddpg-{n}"
+    if mixture != "fixed":
+        return f"{base}-{n}-{mixture}"
+    return base if n == 1 else f"{base}-{n}"
 
 
 def expand(names: str | list[str], *, skip_unavailable: bool = False) -> list[AlgoSpec]:

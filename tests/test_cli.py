@@ -37,7 +37,7 @@ def _env() -> dict:
 
 
 def bench(cwd: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bench.cli", *args], cwd=cwd, env=_env(),
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], check=False, cwd=cwd, env=_env(),
                           capture_output=True, text=True, timeout=timeout)
 
 

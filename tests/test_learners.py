@@ -55,8 +55,8 @@ def episodes(seed=0):
     for t in range(20):
         term, trunc = t == 6, t == 12
         nxt = rng.standard_normal(OBS).astype(np.float32)
-        trans.append(dict(obs=obs, act=rng.uniform(-1, 1, ACT).astype(np.float32),
-                          r=float(rng.normal()), nxt=nxt, term=term, trunc=trunc))
+        trans.append({"obs": obs, "act": rng.uniform(-1, 1, ACT).astype(np.float32),
+                      "r": float(rng.normal()), "nxt": nxt, "term": term, "trunc": trunc})
         obs = rng.standard_normal(OBS).astype(np.float32) if (term or trunc) else nxt
     return trans
 
@@ -261,19 +261,22 @@ def test_mixtures_differ_on_the_same_batch(buf):
 
 def test_td3_target_min_of_twins_with_clipped_smoothing(trans, buf):
     learner = make_learner("td3", seed=2)
-    batch = buf.windows(np.arange(len(buf)), 1, GAMMA)
+    reps = 10  # every transition 10 times: enough noise draws for both clips to matter
+    batch = buf.windows(np.tile(np.arange(len(buf)), reps), 1, GAMMA)
     torch.manual_seed(123)
     got = learner.backups(batch, (1,))[:, 0]
 
-    r = torch.tensor([tr["r"] for tr in trans], dtype=torch.float32)
-    d = torch.tensor([float(tr["term"]) for tr in trans])
-    s2 = torch.from_numpy(np.stack([tr["nxt"] for tr in trans]))
+    r = torch.tensor([tr["r"] for tr in trans], dtype=torch.float32).repeat(reps)
+    d = torch.tensor([float(tr["term"]) for tr in trans]).repeat(reps)
+    s2 = torch.from_numpy(np.stack([tr["nxt"] for tr in trans])).repeat(reps, 1)
     with torch.no_grad():
         torch.manual_seed(123)
         a = learner.policy.actor_target(s2)
-        a_smooth = (a + (torch.randn(a.shape) * 0.2).clamp(-0.5, 0.5)).clamp(-1.0, 1.0)
+        noise = torch.randn(a.shape) * 0.2
+        a_smooth = (a + noise.clamp(-0.5, 0.5)).clamp(-1.0, 1.0)
         q1, q2 = (net(torch.cat([s2, a_smooth], -1)).squeeze(-1) for net in learner.critics.targets)
         plain = learner.critics.targets[0](torch.cat([s2, a], -1)).squeeze(-1)
+    assert (noise.abs() > 0.5).any() and ((a + noise.clamp(-0.5, 0.5)).abs() > 1).any()
     expected = r + GAMMA * (1 - d) * torch.minimum(q1, q2)
     torch.testing.assert_close(got, expected, rtol=1e-6, atol=1e-6)
     # both twins are picked somewhere, and the noise is really applied
@@ -318,10 +321,16 @@ def test_actor_and_critic_steps_touch_only_their_weights(algo_id, buf):
     checks = []
     policy_step, critic_step = learner.policy.step, learner.critic_opt.step
 
+    def grads():
+        return [None if p.grad is None else p.grad.clone() for p in learner.critics.parameters()]
+
     def wrapped_policy_step(loss):
-        critics, actor = snapshot(learner.critics), snapshot(learner.policy.actor)
+        critics, actor, critic_grads = snapshot(learner.critics), snapshot(learner.policy.actor), grads()
         policy_step(loss)
         checks.append(("actor step keeps critics", same(critics, snapshot(learner.critics))))
+        checks.append(("actor backward leaves critic grads", all(
+            (g0 is None and g1 is None) or (g0 is not None and g1 is not None and torch.equal(g0, g1))
+            for g0, g1 in zip(critic_grads, grads()))))
         checks.append(("actor step moves actor", all_differ(actor, snapshot(learner.policy.actor))))
 
     def wrapped_critic_step(*args, **kwargs):
@@ -394,7 +403,6 @@ SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing() if r["id"] not in MOD
                                + ["mddpg-3", "td3-5", "sac-8-avg"]))
 
 
-@pytest.mark.filterwarnings("ignore:Converting a tensor with requires_grad")
 @pytest.mark.parametrize("algo_id", SMOKE_IDS)
 def test_smoke_pendulum(algo_id):
     cfg = apply_overrides(parse(algo_id).config(), SMOKE)

@@ -8,9 +8,9 @@ from algorithms.config import Config, ConfigError, apply_overrides
 from algorithms.registry import SETS, VALID_FORMS, AlgoSpec, UnknownAlgorithm, expand, listing, parse
 
 # id -> the preset fields it must set (critics, n, mixture, target_smoothing, policy_delay, policy)
-DDPG = dict(critics=1, target_smoothing=False, policy_delay=1, policy="deterministic")
-TD3 = dict(critics=2, target_smoothing=True, policy_delay=2, policy="deterministic")
-SAC = dict(critics=2, target_smoothing=False, policy_delay=1, policy="gaussian")
+DDPG = {"critics": 1, "target_smoothing": False, "policy_delay": 1, "policy": "deterministic"}
+TD3 = {"critics": 2, "target_smoothing": True, "policy_delay": 2, "policy": "deterministic"}
+SAC = {"critics": 2, "target_smoothing": False, "policy_delay": 1, "policy": "gaussian"}
 PRESETS = {
     "ddpg": dict(DDPG, n=1, mixture="fixed"),
     "mddpg-1": dict(DDPG, n=1, mixture="fixed"),
@@ -33,9 +33,10 @@ PRESETS = {
 @pytest.mark.parametrize("algo_id", sorted(PRESETS))
 def test_preset_fields(algo_id):
     spec = parse(algo_id)
-    assert isinstance(spec, AlgoSpec) and spec.id == algo_id
+    canonical = CANONICAL.get(algo_id, algo_id)
+    assert isinstance(spec, AlgoSpec) and spec.id == canonical
     cfg = spec.config()
-    assert isinstance(cfg, Config) and cfg.algo == algo_id
+    assert isinstance(cfg, Config) and cfg.algo == canonical
     for name, value in PRESETS[algo_id].items():
         assert getattr(cfg, name) == value, name
 
@@ -49,10 +50,21 @@ def test_presets_are_diffs_of_the_defaults():
     assert changed == {"algo", "critics", "target_smoothing", "policy_delay"}
 
 
+CANONICAL = {"ddpg-5": "mddpg-5", "mddpg-1": "ddpg", "ddpg-1": "ddpg", "td3-1": "td3"}
+
+
 def test_ddpg_n_equals_mddpg_n():
+    # ddpg-<n> is another spelling of mddpg-<n>: same config, same canonical id (so same run ids).
     a, b = parse("ddpg-5").config(), parse("mddpg-5").config()
-    assert (a.algo, b.algo) == ("ddpg-5", "mddpg-5")
-    assert dataclasses.replace(a, algo="x") == dataclasses.replace(b, algo="x")
+    assert a == b and a.algo == "mddpg-5"
+
+
+@pytest.mark.parametrize(("spelling", "canonical"), [
+    ("ddpg-1", "ddpg"), ("mddpg-1", "ddpg"), ("mmddpg-08-avg", "mmddpg-8-avg"), ("td3-1", "td3"),
+    ("TD3-05-MIN", "td3-5-min"), ("sac-8-avg", "sac-8-avg"),
+])
+def test_ids_are_canonical(spelling, canonical):
+    assert parse(spelling).id == canonical
 
 
 def test_case_insensitive():
