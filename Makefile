@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@echo "installing overbench into $(VENV) (torch==2.13.0 first, so no other torch is pulled) ..."
 	@$(PIP) install torch==2.13.0 2>&1 | grep -v "is ignored" || true
-	@$(PY) -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
+	@$(PY) -W ignore -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
 	@$(PIP) install -e ".[dev]" 2>&1 | grep -v "is ignored" || true
 	@$(PY) -c "import torch, bench, algorithms, suites, stable_baselines3, pybullet_envs_gymnasium" 2>/dev/null \
 		|| (echo "install failed: see the pip output above"; exit 1)

@@ -11,8 +11,9 @@ from ``env.step`` to the buffer. The learner returns :class:`UpdateStats`; the t
 aggregates them into one metrics row per evaluation. Hooks (instruments, later issues) see
 every transition and update and may add columns to the row:
 ``hook.on_step(trainer, obs, action, reward, next_obs, terminated, truncated)``,
-``hook.on_update(trainer, stats)``, ``hook.on_eval(trainer, row) -> dict | None``.
-Missing hook methods are skipped.
+``hook.on_update(trainer, stats)``, ``hook.on_eval(trainer, row) -> dict | None``, and
+``hook.on_diagnose(trainer, batch, q_hat_BK)`` with the diagnostic batch and its per-sample
+backups [B, diag_n]. Missing hook methods are skipped.
 """
 
 from __future__ import annotations
@@ -105,6 +106,7 @@ class Trainer:
         self.hooks = list(hooks)
         self._step_hooks = [h for h in self.hooks if hasattr(h, "on_step")]
         self._update_hooks = [h for h in self.hooks if hasattr(h, "on_update")]
+        self._diag_hooks = [h for h in self.hooks if hasattr(h, "on_diagnose")]
         self.step = 0
         self.episodes = 0
         self.evals = 0
@@ -190,9 +192,11 @@ class Trainer:
         # stream (seeded from diag_rng) and restore the learning stream afterwards.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.diag_rng.integers(2**63)))
-            means = self.learner.backups(batch, tuple(range(1, cfg.diag_n + 1))).mean(dim=0).tolist()
-        for k, v in enumerate(means, start=1):
+            q_hat_BK = self.learner.backups(batch, tuple(range(1, cfg.diag_n + 1)))
+        for k, v in enumerate(q_hat_BK.mean(dim=0).tolist(), start=1):
             self.agg.add(f"diag_backup_{k}", v)
+        for hook in self._diag_hooks:
+            hook.on_diagnose(self, batch, q_hat_BK)
 
     # -- evaluation ---------------------------------------------------------------------
     def evaluate(self) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +204,7 @@ class Trainer:
         cfg = self.cfg
         returns, lengths = [], []
         # Reseeded from (seed, evaluation index) so a resumed run evaluates on the same starts.
-        seed = (cfg.seed * 7919 + 1_000_003 * (self.evals + 1)) % 2**31
+        seed = self.eval_seed(self.evals)
         for ep in range(cfg.eval_episodes):
             obs, _ = self.eval_env.reset(seed=seed if ep == 0 else None)
             done, total, length = False, 0.0, 0
@@ -213,6 +217,10 @@ class Trainer:
             lengths.append(length)
         self.evals += 1
         return np.asarray(returns), np.asarray(lengths)
+
+    def eval_seed(self, index: int) -> int:
+        """Reset seed of the first episode of evaluation ``index`` (0-based; instruments replay it)."""
+        return (self.cfg.seed * 7919 + 1_000_003 * (index + 1)) % 2**31
 
     def evaluate_row(self, sps: float) -> dict:
         returns, lengths = self.evaluate()

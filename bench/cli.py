@@ -65,6 +65,21 @@ def build_parser() -> Parser:
     lb.add_argument("--db", default=None)
     lb.add_argument("--out", default="results")
     lb.add_argument("--format", default="md,csv", help="comma-separated: md, csv")
+
+    pl = sub.add_parser("plot", help="learning-curve and aggregate figures from the database")
+    pl.add_argument("--db", default=None, help="database URL (default: overbench.db in the parent of --out)")
+    pl.add_argument("--out", default="results/plots", help="directory for PNG and SVG files")
+
+    from bench.profile import DEFAULT_ALGOS, DEFAULT_ENV
+
+    pr = sub.add_parser("profile", help="FP/BP per critic update (paper Table II), FLOPs, ms per phase")
+    pr.add_argument("--algos", default=DEFAULT_ALGOS, help=f"comma-separated ids or sets (default {DEFAULT_ALGOS})")
+    pr.add_argument("--env", default=DEFAULT_ENV, help=f"gymnasium id (default {DEFAULT_ENV})")
+    pr.add_argument("--updates", type=positive_int("--updates"), default=500, help="timed updates (default 500)")
+    pr.add_argument("--warmup", type=positive_int("--warmup"), default=1000,
+                    help="random-action env steps before the first update (default 1000)")
+    pr.add_argument("--out", default="results", help="where profile.md goes (default results/)")
+    pr.add_argument("--json", action="store_true", help="one JSON object per algorithm on stdout")
     return p
 
 
@@ -126,6 +141,10 @@ def plan_run(args) -> tuple[list, str]:
     envs = [e.strip() for e in args.envs.split(",") if e.strip()] if args.envs else list(suite.env_ids)
     envs = [suites.resolve_env_id(e) for e in envs]
     specs = registry.expand(args.algos, skip_unavailable=True)
+    asked = {m for item in args.algos.lower().split(",") for m in registry.SETS.get(item.strip(), ())}
+    skipped = sorted(asked & set(registry.MODEL_BASED))
+    if skipped:
+        print(f"note: skipping {', '.join(skipped)} (model-based expansion, not implemented yet)", file=sys.stderr)
     overrides = list(args.set)
     if args.steps:
         overrides.append(f"total_steps={args.steps}")
@@ -192,7 +211,54 @@ def cmd_leaderboard(args, console: Console) -> int:
     return 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard}
+def cmd_plot(args, console: Console) -> int:
+    from bench import plots
+    from bench.storage import Store
+
+    db = args.db or default_db(os.path.dirname(os.path.normpath(args.out)) or ".")  # results/plots -> results
+    if db.startswith("sqlite:///") and not os.path.exists(db[len("sqlite:///"):]):
+        raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
+    paths = plots.write(Store(db), args.out)
+    console.print(f"written: {len(paths)} file(s) in {args.out}")
+    return 0
+
+
+def cmd_profile(args, console: Console) -> int:
+    import json
+    import time
+
+    from bench import profile
+
+    specs, skipped, env_id = profile.plan(args.algos, args.env)
+    command = f"bench profile --algos {args.algos} --env {args.env} --updates {args.updates}"
+    if args.warmup != 1000:
+        command += f" --warmup {args.warmup}"
+    note = Console(stderr=True) if args.json else console
+    for algo in skipped:
+        note.print(f"{algo}: not implemented yet (skipped)")
+    t0 = time.perf_counter()
+
+    def on_result(result) -> None:
+        note.print(f"profiled {result.algo}: {result.totals['ms_per_update']:.2f} ms / update")
+
+    results, peak = profile.run_profile(specs, env_id, args.updates, args.warmup, on_result=on_result)
+    wall = time.perf_counter() - t0
+    if args.json:
+        for result in results:
+            print(json.dumps(result.to_json()), flush=True)
+    else:
+        profile.print_tables(results, console, peak)
+    os.makedirs(args.out, exist_ok=True)
+    path = os.path.join(args.out, "profile.md")
+    with open(path, "w") as f:
+        f.write(profile.render_markdown(results, command=command, env_id=env_id, updates=args.updates,
+                                        warmup=args.warmup, peak=peak, skipped=skipped, wall_s=wall))
+    note.print(f"written: {path} ({wall:.0f} s)")
+    return 0
+
+
+COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard, "plot": cmd_plot,
+            "profile": cmd_profile}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -103,6 +103,8 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
     import torch
 
     from algorithms.trainer import Diverged, Trainer
+    from bench.compute import ComputeInstrument
+    from bench.instruments import OverestimationInstrument
     from bench.storage import Store
 
     torch.set_num_threads(1)
@@ -115,12 +117,15 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
             events.put((spec.run_id, kind, step, cfg.total_steps, ret))
 
     trainer = None
+    instrument = OverestimationInstrument()  # overestimation columns in every metrics row
+    compute = ComputeInstrument()  # propagations, FLOPs and phase timings (run_stats + metrics columns)
     try:
         store.mark_running(spec.run_id, host=socket.gethostname(), versions=package_versions())
-        trainer = Trainer(cfg, spec.env)
+        trainer = Trainer(cfg, spec.env, hooks=(instrument, compute))
         state = load_checkpoint(ckpt_path)
         if state is not None:
             trainer.load_state_dict(state)
+        compute.attach(trainer)  # counts from here: a resumed run's stats cover its last segment
         store.truncate_metrics(spec.run_id, after_step=trainer.step)
         store.set_step(spec.run_id, trainer.step)
         emit("start", trainer.step)
@@ -132,6 +137,7 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
             emit("eval", step, row["eval_return"])
 
         trainer.train(on_eval=on_eval, on_progress=lambda step, ret: emit("progress", step, ret))
+        store.log_run_stats(spec.run_id, compute.totals())
         store.mark_done(spec.run_id)
         emit("done", trainer.step)
         return "done"
@@ -146,5 +152,6 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
         emit("failed", step)
         return "failed"
     finally:
+        instrument.close()
         if trainer is not None:
             trainer.close()

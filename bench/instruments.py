@@ -1,0 +1,411 @@
+"""Overestimation instruments: Trainer hooks that add columns to every evaluation's metrics row.
+
+``OverestimationInstrument(InstrumentConfig())`` is passed to ``Trainer(cfg, env_id, hooks=(inst,))``
+(``bench run`` attaches one to every run). What it records, per evaluation (paper Figs. 2, 3, 5):
+
+1. Average Q(s, a) over the training batches since the last evaluation: ``q_mean``, written by the
+   trainer itself (``UpdateStats.q_mean``).
+2. Diagnostic k-step backups on the trainer's diagnostic batch (one batch every ``diag_every``
+   updates, its own RNG, no gradients): the trainer logs ``diag_backup_<k>`` = mean Q̂^(k) for
+   k = 1..diag_n; this instrument adds, per batch and then averaged over the batches since the last
+   evaluation, the mixtures of paper Eq. (mixed) over k = 1..diag_n ``diag_mix_avg``,
+   ``diag_mix_min``, ``diag_mix_avg1`` (mean over 2..diag_n) and the Fig. 3 gaps
+   ``diag_gap_<k>`` = mean_B(Q̂^(1) − Q̂^(k)) for k = 2..diag_n.
+3. Online vs offline expansion (paper Eq. methods_to_implement_multistep_backup, Fig. 5): a
+   reservoir of ``reservoir_size`` replayed transitions (s_t, a_t, r_t, s_{t+1}), drawn uniformly
+   over the run by reservoir sampling with the instrument's own RNG, each with a simulator snapshot
+   of the *training* env right after the step (s_{t+1}, including the time-limit counter). At an
+   evaluation, for k = 1..``n`` (default max(cfg.n, cfg.diag_n)):
+   ``exp_offline_<k>`` = mean Q̂^(k) from the replay buffer (the learner's own k-step backup),
+   ``exp_online_<k>`` = the same backup with the n−1 transitions after (s_t, a_t) re-simulated from
+   the snapshot with the current deterministic policy μ, ``exp_gap_<k>`` = online − offline, and
+   ``exp_count`` (transitions used). Both use the same bootstrap V'(s) = the learner's
+   ``policy.bootstrap_value`` (target networks; TD3 smoothing noise drawn from a common, forked
+   torch stream so k = 1 agrees exactly).
+4. True bias (TD3 paper, Fig. 1 methodology): the first episode of this evaluation is replayed in a
+   probe env (same reset seed, same deterministic policy: the same states); at ``bias_states``
+   states s_i of it, the discounted Monte-Carlo return G_i of μ is compared with Q_1(s_i, μ(s_i)):
+   ``bias_mean``/``bias_std`` of Q − G, ``bias_rel_mean``/``bias_rel_std`` of (Q − G)/|mean G|,
+   ``q_eval_mean``, ``mc_return_mean``, ``mc_tail_steps`` (mean steps each G covers),
+   ``mc_truncated`` (1 if the episode ended at the time limit) and ``mc_tail_weight`` (mean γ^tail
+   of truncated G: the discount weight of the part beyond the limit that G leaves out).
+
+Time limits, the same rule on both sides of the expansion: a time limit is a *truncation*, as in
+the replay buffer (DESIGN §1). A replayed window and an online rollout both stop at the first
+terminated or truncated step; a termination zeroes the bootstrap, a truncation keeps it
+(γ^m V'(s_trunc)). (The paper's reference code treats the limit as terminal online but runs through
+it offline.) With ``cross_truncation=true`` (reproduction only) replayed windows run through limits,
+so entries whose online rollout hits a limit are left out instead of being compared unequally.
+
+Monte-Carlo tail rule: G_i = Σ_{j≥i} γ^{j−i} r_j over the rest of the episode, i.e. until
+termination or the env's time limit, counted from the episode start (a snapshot at s_i keeps the
+elapsed-step counter, so a rollout from it ends at the same step). At the limit G is simply cut:
+no bootstrap, nothing added beyond it. To keep that cut small, in an episode that ended at the limit
+only states with at least min(⌈log(bias_tail_tol)/log γ⌉, L/2) steps left are used (459 steps at
+γ = 0.99, tol = 0.01: the left-out tail weighs ≤ 1%); in an episode that terminated every state is
+used. Because the env and μ are deterministic, the rest of the replayed episode *is* the rollout of
+μ from a snapshot at s_i (tests/test_instruments.py checks this), so no extra rollout is needed.
+
+Restore approach: ``suites.restore`` only restores into the env (PyBullet connection / MuJoCo model)
+a snapshot was taken from, so the online rollouts run in the training env itself: snapshot its
+current state, restore each reservoir snapshot, roll out, and restore the saved state. The training
+trajectory is unchanged bit for bit (tested: same seed with and without the instrument gives the
+same metrics rows apart from this instrument's columns and ``sps``). No RNG of the trainer, buffer,
+envs or torch's learning stream is touched. An env that cannot be snapshotted gets NULL expansion
+columns and one warning; the bias needs no snapshot and works everywhere. The reservoir is not part
+of a checkpoint: a resumed run starts an empty one.
+
+``instr_seconds`` is the wall time spent inside this instrument since the last evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from algorithms.buffer import ReplayBuffer, Windows
+from algorithms.trainer import Aggregator
+
+__all__ = [
+    "InstrumentConfig",
+    "OverestimationInstrument",
+    "Reservoir",
+    "bias_state_indices",
+    "bias_stats",
+    "discounted_returns",
+    "mixture_stats",
+    "online_windows",
+]
+
+
+@dataclass
+class InstrumentConfig:
+    """Settings of :class:`OverestimationInstrument` (not part of a run's learning ``Config``)."""
+
+    mixtures: bool = True
+    """Add diag_mix_* and diag_gap_* from the trainer's diagnostic batches."""
+    expansion: bool = True
+    """Record online vs offline k-step expansion on the reservoir."""
+    reservoir_size: int = 32
+    """Replayed transitions (with snapshots) kept for the expansion."""
+    n: int = 0
+    """Largest k of the expansion; 0 = max(cfg.n, cfg.diag_n)."""
+    bias: bool = True
+    """Record the bias Q − G against Monte-Carlo returns."""
+    bias_states: int = 10
+    """States of the replayed evaluation episode at which Q and G are compared."""
+    bias_tail_tol: float = 0.01
+    """In an episode cut by the time limit use only states whose tail covers ≥ log(tol)/log γ steps."""
+    every: int = 1
+    """Run expansion and bias at every `every`-th evaluation (and the last); mixtures always."""
+    seed_offset: int = 9_973
+    """The instrument's RNG is seeded with (cfg.seed, seed_offset); never the trainer's."""
+
+
+# ---------------------------------------------------------------------------------------- pure parts
+
+
+def mixture_stats(q_hat_BK: torch.Tensor) -> dict[str, float]:
+    """Per-batch mixtures and gaps of k-step backups [B, K] (columns k = 1..K), averaged over B.
+
+    diag_mix_avg = mean_B mean_{k=1..K} Q̂^(k), diag_mix_min = mean_B min_k Q̂^(k),
+    diag_mix_avg1 = mean_B mean_{k=2..K} Q̂^(k) (K ≥ 2), diag_gap_<k> = mean_B (Q̂^(1) − Q̂^(k)).
+    """
+    q = q_hat_BK.detach().double()
+    out = {"diag_mix_avg": q.mean(dim=1).mean().item(), "diag_mix_min": q.min(dim=1).values.mean().item()}
+    if q.shape[1] >= 2:
+        out["diag_mix_avg1"] = q[:, 1:].mean(dim=1).mean().item()
+    gaps = (q[:, :1] - q).mean(dim=0).tolist()
+    out.update({f"diag_gap_{k}": gaps[k - 1] for k in range(2, q.shape[1] + 1)})
+    return out
+
+
+def discounted_returns(rewards_T: np.ndarray, gamma: float) -> np.ndarray:
+    """G_i = Σ_{j=i}^{T-1} γ^{j−i} r_j [T] (float64): the return of the rest of the episode, cut at its end."""
+    r = np.asarray(rewards_T, dtype=np.float64)
+    g = np.zeros(len(r) + 1)
+    for i in range(len(r) - 1, -1, -1):
+        g[i] = r[i] + gamma * g[i + 1]
+    return g[:-1]
+
+
+def min_tail_steps(length: int, gamma: float, tol: float) -> int:
+    """Steps a truncated G must cover: min(⌈log tol / log γ⌉, length // 2) (the tail rule above)."""
+    need = math.inf if gamma >= 1.0 else math.ceil(math.log(tol) / math.log(gamma))
+    return int(min(need, length // 2))
+
+
+def bias_state_indices(length: int, terminated: bool, count: int, gamma: float, tol: float) -> np.ndarray:
+    """Up to ``count`` evenly spaced state indices of an episode of ``length`` steps.
+
+    Every state if the episode terminated; if it was cut by the time limit, only states whose
+    rest of the episode covers at least :func:`min_tail_steps` steps.
+    """
+    last = length - 1 if terminated else length - max(min_tail_steps(length, gamma, tol), 1)
+    last = max(last, 0)
+    return np.unique(np.linspace(0, last, num=min(count, last + 1)).round().astype(np.int64))
+
+
+def bias_stats(q_M: np.ndarray, g_M: np.ndarray) -> dict[str, float | None]:
+    """Mean and std of Q − G and of (Q − G)/|mean G| over M states; relative ones None if mean G = 0."""
+    q, g = np.asarray(q_M, dtype=np.float64), np.asarray(g_M, dtype=np.float64)
+    d = q - g
+    scale = abs(g.mean())
+    rel = d / scale if scale > 1e-12 else None
+    return {
+        "bias_mean": float(d.mean()),
+        "bias_std": float(d.std()),
+        "bias_rel_mean": None if rel is None else float(rel.mean()),
+        "bias_rel_std": None if rel is None else float(rel.std()),
+        "q_eval_mean": float(q.mean()),
+        "mc_return_mean": float(g.mean()),
+    }
+
+
+@dataclass
+class Entry:
+    """A reservoir item: the transition's step number (its id in the buffer) and s_{t+1}'s snapshot."""
+
+    step: int
+    snap: Any
+
+
+@dataclass
+class Reservoir:
+    """Uniform sample of ``size`` items from a stream (Vitter's algorithm R) with its own RNG."""
+
+    size: int
+    rng: np.random.Generator
+    items: list = field(default_factory=list)
+    seen: int = 0
+
+    def slot(self) -> int | None:
+        """Offer the next stream item: the slot it goes to, or None if it is not kept."""
+        self.seen += 1
+        if len(self.items) < self.size:
+            self.items.append(None)
+            return len(self.items) - 1
+        j = int(self.rng.random() * self.seen)
+        return j if j < self.size else None
+
+
+def online_windows(env, scaler, act_fn, snaps: list, offline: Windows, n: int, gamma: float,
+                   ) -> tuple[Windows, np.ndarray, np.ndarray]:
+    """k-step windows (k = 1..n) with the n−1 steps after (s_t, a_t) re-simulated online.
+
+    For each entry i, ``snaps[i]`` is a snapshot of ``env`` at s_{t+1}; the first transition
+    (s_t, a_t, r_t, s_{t+1}) comes from the replayed ``offline`` windows. From s_{t+1} the
+    deterministic policy ``act_fn`` (obs -> action in [-1, 1]) acts for up to n−1 steps, stopping at
+    termination or truncation. The transitions go into a small :class:`ReplayBuffer`, so the
+    windows follow exactly the buffer's rules (DESIGN §1): a termination zeroes the bootstrap, a
+    truncation keeps it. ``env``'s state afterwards is that of the last rollout (the caller restores).
+
+    Returns (windows [M] for the M entries kept, kept mask [len(snaps)], hit_limit [M]: the rollout
+    stopped at a time limit); an entry is dropped when the restored observation differs from the
+    buffer's s_{t+1} (a bookkeeping guard).
+    """
+    from suites import restore
+
+    buf = ReplayBuffer(max(len(snaps) * n, 1), offline.obs.shape[1], offline.action.shape[1])
+    starts, kept, hit_limit = [], [], []
+    for i, snap in enumerate(snaps):
+        obs = np.asarray(restore(env, snap), dtype=np.float32)
+        if not np.array_equal(obs, offline.next_obs[i, 0]):
+            kept.append(False)
+            continue
+        kept.append(True)
+        starts.append(len(buf))
+        r0 = float(offline.returns[i, 0])
+        buf.add(offline.obs[i], offline.action[i], r0, obs, False, False)
+        ended, truncated = False, False
+        for _ in range(n - 1):
+            action = act_fn(obs)
+            nxt, r, term, trunc, _ = env.step(scaler.to_env(action))
+            buf.add(obs, action, float(r), nxt, bool(term), bool(trunc))
+            if term or trunc:
+                ended, truncated = True, bool(trunc) and not term
+                break
+            obs = np.asarray(nxt, dtype=np.float32)
+        if not ended:
+            buf.mark_truncated()  # the window stops here, bootstrap kept (like the newest transition)
+        hit_limit.append(truncated)
+    windows = buf.windows(np.asarray(starts, dtype=np.int64), n, gamma)
+    return windows, np.asarray(kept, dtype=bool), np.asarray(hit_limit, dtype=bool)
+
+
+# ---------------------------------------------------------------------------------------- the hook
+
+
+class OverestimationInstrument:
+    """Trainer hook recording the four instruments of the module docstring."""
+
+    def __init__(self, config: InstrumentConfig | None = None):
+        self.config = config or InstrumentConfig()
+        self.rng: np.random.Generator | None = None
+        self.reservoir: Reservoir | None = None
+        self.agg = Aggregator()
+        self.unsupported = False
+        self.probe_env = None
+        self.seconds = 0.0
+        self.last_episode: dict | None = None
+        """The replayed evaluation episode of the last bias measurement (rewards, length, ...)."""
+
+    # -- setup ----------------------------------------------------------------------------
+    def _bind(self, trainer) -> None:
+        if self.rng is None:
+            self.rng = np.random.default_rng([trainer.cfg.seed, self.config.seed_offset])
+            self.reservoir = Reservoir(self.config.reservoir_size, self.rng)
+
+    def expansion_n(self, trainer) -> int:
+        return self.config.n or max(trainer.cfg.n, trainer.cfg.diag_n)
+
+    def _torch_seed(self) -> int:
+        return int(self.rng.integers(2**63))
+
+    # -- hooks ----------------------------------------------------------------------------
+    def on_step(self, trainer, obs, action, reward, next_obs, terminated, truncated) -> None:
+        """Reservoir sampling over transitions that did not end the episode; snapshot s_{t+1}."""
+        if not self.config.expansion or self.unsupported or terminated or truncated:
+            return
+        t0 = time.perf_counter()
+        self._bind(trainer)
+        slot = self.reservoir.slot()
+        if slot is not None:
+            from suites import snapshot
+
+            snap = snapshot(trainer.env)
+            if snap is None:
+                self.unsupported = True
+                self.reservoir.items.clear()
+                warnings.warn(f"{trainer.env_id} cannot be snapshotted: online/offline expansion columns "
+                              "are recorded as null", RuntimeWarning, stacklevel=2)
+            else:
+                self.reservoir.items[slot] = Entry(step=trainer.step, snap=snap)
+        self.seconds += time.perf_counter() - t0
+
+    def on_diagnose(self, trainer, batch: Windows, q_hat_BK: torch.Tensor) -> None:
+        if self.config.mixtures:
+            t0 = time.perf_counter()
+            for name, value in mixture_stats(q_hat_BK).items():
+                self.agg.add(name, value)
+            self.seconds += time.perf_counter() - t0
+
+    def on_eval(self, trainer, row: dict) -> dict:
+        t0 = time.perf_counter()
+        self._bind(trainer)
+        out: dict[str, float | None] = self.agg.means()
+        final = trainer.step >= trainer.cfg.total_steps
+        if trainer.evals % max(self.config.every, 1) == 0 or final:
+            if self.config.expansion:
+                out.update(self.expansion(trainer))
+            if self.config.bias:
+                out.update(self.bias(trainer))
+        self.seconds += time.perf_counter() - t0
+        out["instr_seconds"] = self.seconds
+        self.seconds = 0.0
+        return out
+
+    # -- online vs offline expansion ------------------------------------------------------
+    def _live_entries(self, trainer, n: int) -> list[tuple[int, Entry]]:
+        """(buffer index, entry) for reservoir entries still stored whose n-step window is complete."""
+        first_stored = trainer.step - len(trainer.buffer)  # step number of buffer index 0
+        keep, live = [], []
+        for e in self.reservoir.items:
+            index = e.step - first_stored
+            if index < 0:
+                continue  # evicted from the replay buffer: dropped
+            keep.append(e)
+            if index + n <= len(trainer.buffer):
+                live.append((index, e))
+        self.reservoir.items[:] = keep
+        return live
+
+    def expansion(self, trainer) -> dict[str, float | None]:
+        """Columns exp_offline_<k>, exp_online_<k>, exp_gap_<k> (k = 1..n) and exp_count."""
+        from suites import restore, snapshot
+
+        n, gamma, learner = self.expansion_n(trainer), trainer.cfg.gamma, trainer.learner
+        empty = {f"exp_{side}_{k}": None for k in range(1, n + 1) for side in ("offline", "online", "gap")}
+        live = [] if self.unsupported else self._live_entries(trainer, n)
+        if not live:
+            return {**empty, "exp_count": 0.0}
+        offline = trainer.buffer.windows(np.asarray([i for i, _ in live], dtype=np.int64), n, gamma)
+        current = snapshot(trainer.env)
+        try:
+            online, keep, hit_limit = online_windows(trainer.env, trainer.scaler, learner.act,
+                                                     [e.snap for _, e in live], offline, n, gamma)
+        finally:
+            restore(trainer.env, current)
+        if trainer.buffer.cross_truncation:  # replayed windows run through limits: compare like with like
+            keep[np.flatnonzero(keep)[hit_limit]] = False
+            online = _select(online, ~hit_limit)
+        offline = _select(offline, keep)
+        if len(offline.obs) == 0:
+            return {**empty, "exp_count": 0.0}
+        ks = tuple(range(1, n + 1))
+        seed = self._torch_seed()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            off = learner.backups(offline, ks).mean(dim=0).double()
+            torch.manual_seed(seed)  # common random numbers: the same smoothing noise on both sides
+            on = learner.backups(online, ks).mean(dim=0).double()
+        out: dict[str, float | None] = {"exp_count": float(len(offline.obs))}
+        for k in ks:
+            out[f"exp_offline_{k}"] = off[k - 1].item()
+            out[f"exp_online_{k}"] = on[k - 1].item()
+            out[f"exp_gap_{k}"] = (on[k - 1] - off[k - 1]).item()
+        return out
+
+    # -- bias against Monte-Carlo returns -------------------------------------------------
+    def _probe(self, trainer):
+        if self.probe_env is None:
+            from suites import make_env
+
+            self.probe_env = make_env(trainer.env_id, max_episode_steps=trainer.cfg.max_episode_steps or None)
+        return self.probe_env
+
+    def bias(self, trainer) -> dict[str, float | None]:
+        """Replay this evaluation's first episode; compare Q_1(s, μ(s)) with G at chosen states."""
+        cfg, learner = trainer.cfg, trainer.learner
+        env = self._probe(trainer)
+        obs, _ = env.reset(seed=trainer.eval_seed(trainer.evals - 1))
+        states, rewards, done, terminated = [], [], False, False
+        while not done:
+            states.append(np.asarray(obs, dtype=np.float32).reshape(-1))
+            obs, r, term, trunc, _ = env.step(trainer.scaler.to_env(learner.act(states[-1])))
+            rewards.append(float(r))
+            done, terminated = bool(term or trunc), bool(term)
+        g = discounted_returns(np.asarray(rewards), cfg.gamma)
+        idx = bias_state_indices(len(rewards), terminated, self.config.bias_states, cfg.gamma,
+                                 self.config.bias_tail_tol)
+        s = np.stack(states)[idx]
+        with torch.no_grad():
+            a = learner.policy.act(torch.from_numpy(s)).numpy()
+        q = learner.q_values(s, a)
+        tail = len(rewards) - idx
+        self.last_episode = {"rewards": np.asarray(rewards), "terminated": terminated, "indices": idx,
+                             "states": s, "q": q, "g": g[idx]}
+        return {
+            **bias_stats(q, g[idx]),
+            "mc_tail_steps": float(tail.mean()),
+            "mc_truncated": 0.0 if terminated else 1.0,
+            "mc_tail_weight": 0.0 if terminated else float((cfg.gamma ** tail).mean()),
+        }
+
+    def close(self) -> None:
+        if self.probe_env is not None:
+            self.probe_env.close()
+            self.probe_env = None
+        if self.reservoir is not None:
+            self.reservoir.items.clear()
+
+
+def _select(w: Windows, mask: np.ndarray) -> Windows:
+    return Windows(obs=w.obs[mask], action=w.action[mask], returns=w.returns[mask], next_obs=w.next_obs[mask],
+                   discount=w.discount[mask], indices=w.indices[mask], steps=w.steps[mask])

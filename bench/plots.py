@@ -1,0 +1,214 @@
+"""Figures from the run database (``bench plot``): learning curves, aggregate IQM, probability of improvement.
+
+* ``learning_curves_<task>``: per task, the seed-mean evaluation return against environment steps with
+  a shaded band of ± half a standard deviation across seeds (the paper's learning-curve layout,
+  :func:`bench.stats.mean_and_half_std_band`);
+* ``aggregate_iqm``: IQM and mean of normalised final returns per algorithm with 95% stratified
+  bootstrap CIs (:func:`bench.leaderboard.aggregates`, the numbers of the leaderboard);
+* ``probability_of_improvement``: P(algorithm > DDPG) with 95% CIs;
+* the overestimation-instrument figures of ``bench.instrument_plots``, when that module exists.
+
+Each figure is written as PNG and SVG. Every algorithm has one colour in every figure
+(:func:`color`). Output is deterministic: no dates or versions in the metadata, a fixed SVG hash salt.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench import leaderboard, stats
+
+COLORS = {
+    "ddpg": "#1f77b4",
+    "mddpg-5": "#2ca02c",
+    "mmddpg-8-avg": "#d62728",
+    "td3": "#ff7f0e",
+    "sac": "#9467bd",
+    "mddpg-3": "#8c564b",
+    "mmddpg-8-min": "#e377c2",
+    "mmddpg-8-avg1": "#7f7f7f",
+}
+"""Fixed colours of the registry's named algorithms."""
+
+FALLBACK = ["#bcbd22", "#17becf", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94",
+            "#f7b6d2", "#dbdb8d", "#9edae5", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173"]
+"""Colours for any other algorithm id, picked by a stable hash (CRC-32) of the id."""
+
+FORMATS = ("png", "svg")
+DPI = 110
+RC = {"svg.hashsalt": "overbench", "svg.fonttype": "path", "font.size": 10, "axes.grid": True,
+      "grid.alpha": 0.3, "axes.spines.top": False, "axes.spines.right": False}
+METADATA = {"png": {"Software": None}, "svg": {"Date": None, "Creator": None}}
+
+
+def color(algo: str) -> str:
+    """The colour of ``algo`` in every figure: :data:`COLORS`, else a CRC-32-picked :data:`FALLBACK`."""
+    key = algo.lower()
+    return COLORS.get(key) or FALLBACK[zlib.crc32(key.encode()) % len(FALLBACK)]
+
+
+def colors(algos) -> dict[str, str]:
+    return {a: color(a) for a in sorted(algos)}
+
+
+def safe_name(text: str) -> str:
+    """A file-name-safe version of a task id (``HopperBulletEnv-v0`` stays as it is)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text)
+
+
+def figure_files(envs: list[str], agg: leaderboard.Aggregates) -> list[tuple[str, str]]:
+    """(title, file stem) of every figure :func:`write` draws, in the leaderboard's order."""
+    out = [(f"{env}: learning curves", f"learning_curves_{safe_name(env)}") for env in envs]
+    if agg.iqm:
+        out.append(("Aggregate IQM and mean of normalised final return, 95% CIs", "aggregate_iqm"))
+    if agg.poi:
+        out.append((f"Probability of improvement over {agg.baseline}, 95% CIs", "probability_of_improvement"))
+    return out
+
+
+def embedded_figures(envs: list[str], agg: leaderboard.Aggregates, out: Path,
+                     plots_dir: Path) -> list[tuple[str, str]]:
+    """(title, path relative to ``out``) of the PNGs the leaderboard in ``out`` embeds: the figures
+    :func:`write` draws into ``plots_dir``, then any other PNG already there (instrument plots), by name."""
+    mine = figure_files(envs, agg)
+    names = {name for _, name in mine}
+    found = sorted(p.stem for p in plots_dir.glob("*.png")) if plots_dir.is_dir() else []
+    extra = [stem for stem in found if stem not in names]
+    rel = Path(os.path.relpath(plots_dir, out))
+    extra_titles = [(stem.replace("_", " "), stem) for stem in extra]
+    return [(title, (rel / f"{name}.png").as_posix()) for title, name in mine + extra_titles]
+
+
+# ------------------------------------------------------------------------------------------------ figures
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _steps_formatter():
+    from matplotlib.ticker import FuncFormatter
+
+    def fmt(x: float, _pos) -> str:
+        if abs(x) >= 1e6:
+            return f"{x / 1e6:g}M"
+        return f"{x / 1e3:g}k" if abs(x) >= 1e3 else f"{x:g}"
+
+    return FuncFormatter(fmt)
+
+
+def learning_curves(env: str, data: dict[str, tuple[np.ndarray, np.ndarray]], episodes: str):
+    """One task's figure: ``data`` = algo -> (steps [E], curves [seeds, E])."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.0, 4.5), layout="constrained")
+    for algo in sorted(data):
+        steps, c = data[algo]
+        mean, lower, upper = stats.mean_and_half_std_band(c)
+        ax.plot(steps, mean, color=color(algo), lw=2, marker="o", ms=3,
+                label=f"{algo} ({c.shape[0]} seed{'s' if c.shape[0] != 1 else ''})")
+        ax.fill_between(steps, lower, upper, color=color(algo), alpha=0.2, lw=0)
+    ax.xaxis.set_major_formatter(_steps_formatter())
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(f"average return (mean of {episodes} eval episodes)")
+    ax.set_title(f"{env}: learning curves\nline = mean over seeds, band = ± ½ std across seeds", fontsize=10)
+    ax.legend(loc="best", fontsize=9, frameon=False)
+    return fig
+
+
+def _interval_panel(ax, intervals: dict[str, leaderboard.Interval], algos: list[str]) -> None:
+    for i, algo in enumerate(algos):
+        iv = intervals[algo]
+        ax.errorbar([iv.point], [i], xerr=[[iv.point - iv.lo], [iv.hi - iv.point]], fmt="o", ms=8,
+                    color=color(algo), ecolor=color(algo), elinewidth=3, capsize=5)
+    ax.set_yticks(range(len(algos)), algos)
+    ax.set_ylim(-0.6, len(algos) - 0.4)
+    ax.invert_yaxis()
+
+
+def _subtitle(agg: leaderboard.Aggregates, intervals: dict[str, leaderboard.Interval]) -> str:
+    tasks = f"{len(agg.tasks)} task{'s' if len(agg.tasks) != 1 else ''}"
+    tasks += f" ({', '.join(agg.tasks)})" if len(agg.tasks) <= 4 else ""
+    degenerate = any(i.degenerate for i in intervals.values())
+    return f"over {tasks}\n" + ("1 seed per task: no CI, point only" if degenerate
+                                 else "95% stratified bootstrap CIs")
+
+
+def aggregate_iqm(agg: leaderboard.Aggregates):
+    """IQM and mean of normalised final returns with their 95% CIs, one row per algorithm."""
+    plt = _pyplot()
+    algos = sorted(agg.iqm)
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 1.9 + 0.45 * len(algos)), sharey=True, layout="constrained")
+    for ax, (name, intervals) in zip(axes, (("IQM", agg.iqm), ("Mean", agg.mean))):
+        _interval_panel(ax, intervals, algos)
+        ax.set_title(name)
+        ax.set_xlabel("normalised final return\n(per task: worst algorithm = 0, best = 1)")
+    fig.suptitle(f"Aggregate performance {_subtitle(agg, agg.iqm)}", fontsize=10)
+    return fig
+
+
+def probability_of_improvement(agg: leaderboard.Aggregates):
+    """P(algorithm > baseline) with its 95% CI, one row per algorithm other than the baseline."""
+    plt = _pyplot()
+    algos = sorted(agg.poi)
+    fig, ax = plt.subplots(figsize=(7.0, 1.9 + 0.45 * len(algos)), layout="constrained")
+    ax.axvline(0.5, color="0.4", ls="--", lw=1)
+    _interval_panel(ax, agg.poi, algos)
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_xlabel(f"P(X > {agg.baseline}): probability that a run of X beats a run of {agg.baseline}\n"
+                  "on the same task (0.5 = no difference)")
+    ax.set_title(f"Probability of improvement over {agg.baseline} {_subtitle(agg, agg.poi)}", fontsize=10)
+    return fig
+
+
+def _save(fig, out_dir: Path, stem: str) -> list[Path]:
+    paths = []
+    for fmt in FORMATS:
+        path = out_dir / f"{stem}.{fmt}"
+        fig.savefig(path, format=fmt, dpi=DPI, metadata=METADATA[fmt])
+        paths.append(path)
+    _pyplot().close(fig)
+    return paths
+
+
+def write(store, out_dir: str | Path, last_k: int = leaderboard.LAST_K) -> list[Path]:
+    """Draw every figure of the finished runs in ``store`` into ``out_dir``; return the files written."""
+    import matplotlib
+
+    frame, runs = leaderboard.load(store)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    episodes = ", ".join(map(str, leaderboard.header(runs, frame)["episodes"])) or "?"
+    by_env: dict[str, dict] = {}
+    for (env, algo), steps_curves in leaderboard.curves(frame).items():
+        by_env.setdefault(env, {})[algo] = steps_curves
+    agg = leaderboard.aggregates(frame, last_k)
+    draw = {"aggregate_iqm": lambda: aggregate_iqm(agg),
+            "probability_of_improvement": lambda: probability_of_improvement(agg)}
+    for env, data in by_env.items():
+        draw[f"learning_curves_{safe_name(env)}"] = (
+            lambda env=env, data=data: learning_curves(env, data, episodes))
+    paths: list[Path] = []
+    with matplotlib.rc_context(RC):
+        for _, stem in figure_files(sorted(by_env), agg):
+            paths += _save(draw[stem](), out_dir, stem)
+        paths += _instrument_plots(frame, out_dir)
+    return paths
+
+
+def _instrument_plots(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
+    """The overestimation-instrument figures, if ``bench.instrument_plots`` exists (a later issue)."""
+    try:
+        from bench.instrument_plots import plot_instruments
+    except (ImportError, AttributeError):
+        return []
+    made = plot_instruments(frame, out_dir, colors(frame["algo"].unique() if len(frame) else []))
+    return [Path(p) for p in made] if made else []
