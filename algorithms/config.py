@@ -94,6 +94,14 @@ class Config:
     """Compute the diagnostic backups on one batch every this many updates (0 = never)."""
     seed: int = 0
     """Seed of numpy, torch and the environments."""
+    # --- instruments (bench/instruments.py, bench/compute.py); never change learning results ---
+    instrument_every: int = 1
+    """Run the online-expansion and Monte-Carlo-bias instruments at every k-th evaluation
+    (and the last); 0 = off. Average Q and the diagnostic backups are always recorded."""
+    instrument_reservoir: int = 32
+    """Replayed transitions (with simulator snapshots) kept for the online vs offline expansion."""
+    instrument_bias_states: int = 10
+    """States of the replayed evaluation episode at which Q(s, μ(s)) is compared with the MC return."""
 
     def validate(self) -> Config:
         """Raise :class:`ConfigError` for values no learner accepts; return self."""
@@ -120,6 +128,8 @@ class Config:
             (min(self.start_steps, self.update_after, self.max_episode_steps, self.diag_every) >= 0,
              "start_steps, update_after, max_episode_steps and diag_every must be >= 0"),
             (self.alpha > 0, "alpha must be > 0"),
+            (min(self.instrument_every, self.instrument_reservoir, self.instrument_bias_states) >= 0,
+             "instrument_* fields must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:

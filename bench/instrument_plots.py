@@ -54,7 +54,7 @@ def _has(frame: pd.DataFrame, *columns: str) -> bool:
 
 def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, metadata={"Software": None})  # no version: same database, same bytes
     return path
 
 
@@ -140,7 +140,8 @@ def _bias(env: str, sub: pd.DataFrame, cmap: dict, out: Path) -> Path | None:
     for ax in (ax_b, ax_rel):
         ax.axhline(0.0, color="grey", linewidth=0.6)
     ax_b.set(title=f"{env}: bias Q − G", xlabel="environment steps")
-    ax_rel.set(title="relative bias (Q − G)/|mean G|", xlabel="environment steps")
+    ax_rel.set_yscale("symlog", linthresh=1.0)  # |mean G| near 0 (falls at once) makes it explode
+    ax_rel.set(title="relative bias (Q − G)/|mean G| (symlog)", xlabel="environment steps")
     ax_qg.set(title="Q(s, μ(s)) (solid) vs MC return G (dashed)", xlabel="environment steps")
     ax_b.legend(fontsize=8)
     return _save(fig, out / f"{_slug(env)}_instr_bias.png")

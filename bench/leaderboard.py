@@ -36,6 +36,8 @@ BASELINE = "ddpg"
 BOOT_REPS = 2000
 BOOT_SEED = 0
 CONFIDENCE = 0.95
+FEW_RUNS = 5
+"""Below this many runs per task, percentile bootstrap CIs understate the uncertainty (said in the output)."""
 
 
 @dataclass
@@ -114,7 +116,8 @@ def _rng(statistic: str, algo: str) -> np.random.Generator:
 
 
 def _interval(point_lo_hi: tuple[float, float, float], degenerate: bool) -> Interval:
-    return Interval(*(0.0 if v == 0 else float(v) for v in point_lo_hi), degenerate=degenerate)
+    """Rounded to 12 decimals (+ 0.0 turns -0.0 into 0.0), so float noise never prints as -0.00."""
+    return Interval(*(float(np.round(v, 12)) + 0.0 for v in point_lo_hi), degenerate=degenerate)
 
 
 def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELINE,
@@ -280,6 +283,10 @@ def _summary(t: dict, agg: Aggregates, envs: list[str]) -> list[str]:
             verdict = ("" if p.degenerate else "; the CI excludes 0.5" if p.lo > 0.5 or p.hi < 0.5
                        else "; the CI includes 0.5, so the lead is not resolved at this budget")
             text += f"; P({best} > {agg.baseline}) = {p.text()}{verdict}"
+        few = min(agg.runs.values())
+        if few < FEW_RUNS:
+            text += (f" (from only {few} run(s) per task: the bootstrap CIs understate the uncertainty, "
+                     "see the caveat under the aggregates)")
         lines.append(text + ".")
     return lines
 
@@ -353,6 +360,12 @@ def _aggregate_lines(agg: Aggregates, last_k: int, reps: int) -> list[str]:
             for a in sorted(agg.iqm)]
     header = ["Algorithm", "runs per task", "IQM [95% CI]", "Mean [95% CI]", poi_head]
     lines += [_md_table(header, rows), ""]
+    few = min(agg.runs.values())
+    if 1 < few < FEW_RUNS:
+        caveat = (f"Caveat: {few} runs per task. A bootstrap can only recombine those same runs, so with this few "
+                  "the intervals are narrower than the real uncertainty: treat them as lower bounds, and prefer "
+                  f"≥ {FEW_RUNS} seeds before calling a winner.")
+        lines += [caveat, ""]
     if agg.baseline is None:
         lines += [f"No finished {BASELINE} runs on the aggregated tasks: no probability of improvement.", ""]
     return lines

@@ -138,8 +138,10 @@ def _subtitle(agg: leaderboard.Aggregates, intervals: dict[str, leaderboard.Inte
     tasks = f"{len(agg.tasks)} task{'s' if len(agg.tasks) != 1 else ''}"
     tasks += f" ({', '.join(agg.tasks)})" if len(agg.tasks) <= 4 else ""
     degenerate = any(i.degenerate for i in intervals.values())
+    few = min(agg.runs.values())
+    caveat = f" (only {few} runs per task: they understate the uncertainty)" if few < leaderboard.FEW_RUNS else ""
     return f"over {tasks}\n" + ("1 seed per task: no CI, point only" if degenerate
-                                 else "95% stratified bootstrap CIs")
+                                 else "95% stratified bootstrap CIs" + caveat)
 
 
 def aggregate_iqm(agg: leaderboard.Aggregates):

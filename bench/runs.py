@@ -34,8 +34,16 @@ class RunSpec:
 
 
 def run_id_for(algo: str, env: str, seed: int, config: dict) -> str:
-    digest = hashlib.sha1(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    """``<algo>__<env>__s<seed>__<hash>``; the hash covers the config fields that differ from
+    the defaults, so adding a new field (with a default) keeps existing run ids."""
+    defaults = Config().to_dict()
+    changed = {k: v for k, v in config.items() if k not in defaults or _norm(v) != _norm(defaults[k])}
+    digest = hashlib.sha1(json.dumps(changed, sort_keys=True, default=str).encode()).hexdigest()[:8]
     return f"{algo}__{env}__s{seed}__{digest}"
+
+
+def _norm(value):
+    return list(value) if isinstance(value, tuple) else value
 
 
 def make_grid(algos: list[tuple[str, Config]], envs: list[str], seeds: list[int],
@@ -53,13 +61,24 @@ def make_grid(algos: list[tuple[str, Config]], envs: list[str], seeds: list[int]
 def package_versions() -> dict[str, str]:
     from importlib import metadata
 
-    out = {"python": platform.python_version()}
+    out = {"python": platform.python_version(), "machine": machine_description()}
     for name in ("overbench", "torch", "numpy", "gymnasium", "pybullet", "mujoco", "stable-baselines3"):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             pass
     return out
+
+
+def machine_description() -> str:
+    """e.g. 'x86_64, 2 cores, Intel(R) Xeon(R) ...' (CPU model from /proc/cpuinfo where present)."""
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return ", ".join(x for x in (platform.machine(), f"{os.cpu_count()} cores", model) if x)
 
 
 # -- checkpoints -------------------------------------------------------------------------------
@@ -104,7 +123,7 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
 
     from algorithms.trainer import Diverged, Trainer
     from bench.compute import ComputeInstrument
-    from bench.instruments import OverestimationInstrument
+    from bench.instruments import InstrumentConfig, OverestimationInstrument
     from bench.storage import Store
 
     torch.set_num_threads(1)
@@ -117,7 +136,9 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
             events.put((spec.run_id, kind, step, cfg.total_steps, ret))
 
     trainer = None
-    instrument = OverestimationInstrument()  # overestimation columns in every metrics row
+    instrument = OverestimationInstrument(InstrumentConfig(  # overestimation columns in every metrics row
+        expansion=cfg.instrument_every > 0, bias=cfg.instrument_every > 0, every=max(cfg.instrument_every, 1),
+        reservoir_size=cfg.instrument_reservoir, bias_states=cfg.instrument_bias_states))
     compute = ComputeInstrument()  # propagations, FLOPs and phase timings (run_stats + metrics columns)
     try:
         store.mark_running(spec.run_id, host=socket.gethostname(), versions=package_versions())
