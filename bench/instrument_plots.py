@@ -73,7 +73,8 @@ def _return_and_q(env: str, sub: pd.DataFrame, cmap: dict, out: Path) -> Path | 
         _curve(ax_r, a, "eval_return", color, algo)
         _curve(ax_q, a, "q_mean", color, algo)
     ax_r.set(title=f"{env}: evaluation return", xlabel="environment steps", ylabel="average return")
-    ax_q.set(title="average Q(s, a) on training batches", xlabel="environment steps", ylabel="Q")
+    ax_q.set(title="average Q(s, a) on training batches", xlabel="environment steps",
+             ylabel="Q (discounted return units)")
     ax_r.legend(fontsize=8)
     return _save(fig, out / f"{_slug(env)}_instr_return_q.png")
 
@@ -101,7 +102,7 @@ def _backup_gaps(env: str, sub: pd.DataFrame, cmap: dict, out: Path) -> Path | N
                 _curve(ax, a, f"gap_{mix}", "k", f"Q̂(1) − Q̂({ks[-1]}-{mix})", linestyle=style)
         ax.axhline(0.0, color="grey", linewidth=0.6)
         ax.set(title=f"{algo}", xlabel="environment steps")
-    axes[0].set_ylabel(f"{env}: backup gap")
+    axes[0].set_ylabel(f"{env}: backup gap (return units)")
     axes[0].legend(fontsize=7)
     return _save(fig, out / f"{_slug(env)}_instr_backup_gaps.png")
 
@@ -122,7 +123,7 @@ def _expansion(env: str, sub: pd.DataFrame, cmap: dict, out: Path) -> Path | Non
         _curve(ax, a, f"exp_gap_{k}", "#2ca02c", "gap (online − offline)")
         ax.axhline(0.0, color="grey", linewidth=0.6)
         ax.set(title=f"{algo} (k = {k})", xlabel="environment steps")
-    axes[0].set_ylabel(f"{env}: k-step backup")
+    axes[0].set_ylabel(f"{env}: k-step backup (return units)")
     axes[0].legend(fontsize=7)
     return _save(fig, out / f"{_slug(env)}_instr_expansion.png")
 
@@ -139,10 +140,12 @@ def _bias(env: str, sub: pd.DataFrame, cmap: dict, out: Path) -> Path | None:
         _curve(ax_qg, a, "mc_return_mean", color, f"{algo} G", linestyle="--")
     for ax in (ax_b, ax_rel):
         ax.axhline(0.0, color="grey", linewidth=0.6)
-    ax_b.set(title=f"{env}: bias Q − G", xlabel="environment steps")
+    ax_b.set(title=f"{env}: bias Q − G", xlabel="environment steps", ylabel="Q − G (return units)")
     ax_rel.set_yscale("symlog", linthresh=1.0)  # |mean G| near 0 (falls at once) makes it explode
-    ax_rel.set(title="relative bias (Q − G)/|mean G| (symlog)", xlabel="environment steps")
-    ax_qg.set(title="Q(s, μ(s)) (solid) vs MC return G (dashed)", xlabel="environment steps")
+    ax_rel.set(title="relative bias (Q − G)/|mean G| (symlog)", xlabel="environment steps",
+               ylabel="(Q − G) / |mean G|")
+    ax_qg.set(title="Q(s, μ(s)) (solid) vs MC return G (dashed)", xlabel="environment steps",
+              ylabel="discounted return")
     ax_b.legend(fontsize=8)
     return _save(fig, out / f"{_slug(env)}_instr_bias.png")
 

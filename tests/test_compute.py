@@ -18,14 +18,6 @@ TINY = ["total_steps=160", "start_steps=60", "update_after=80", "update_every=20
         "eval_episodes=1", "max_episode_steps=50", f"batch_size={B}", f"hidden={H},{H}", "diag_every=40"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def config(algo_id, *extra):
     return apply_overrides(parse(algo_id).config(), TINY + list(extra))
 

@@ -17,14 +17,6 @@ TINY = ["total_steps=600", "start_steps=100", "update_after=100", "update_every=
 ALGOS = ["ddpg", "td3", "sac"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def config(algo_id, *extra):
     return apply_overrides(parse(algo_id).config(), TINY + list(extra))
 

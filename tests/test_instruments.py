@@ -36,14 +36,6 @@ from bench.instruments import (
 GAMMA = 0.9
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 # ---------------------------------------------------------------- a tiny env with closed-form values
 
 

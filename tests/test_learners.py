@@ -21,14 +21,6 @@ from algorithms.trainer import ActionScaler, Trainer
 OBS, ACT, GAMMA = 3, 2, 0.9
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 # ---------------------------------------------------------------- helpers
 
 
