@@ -216,8 +216,13 @@ CAPTIONS = {
            "same task (ties ½), averaged over tasks; 0.5 = no difference. Brackets: 95% stratified bootstrap "
            "percentile CIs ({reps} replicates, runs resampled within each task, fixed seed). With 1 seed per "
            "task the CI is degenerate and only the point estimate is shown. Best IQM and mean in bold.",
-    "compute": "Compute per environment step (from `bench profile` data in the database): floating-point "
-               "operations of the learner's updates and wall-clock milliseconds, per environment step.",
+    "compute": "Compute per environment step, from the compute stats every `bench run` run stores "
+               "(`run_stats`, measured by `bench.compute.ComputeInstrument`; mean over seeds): "
+               "floating-point operations of the learner's updates (sampled with torch's FLOP counter) "
+               "and training wall-clock milliseconds (env step + action + updates; evaluation and "
+               "checkpoints excluded). The milliseconds depend on the machine's load while the runs "
+               "ran (several runs share the cores); the FLOPs do not. For a controlled timing "
+               "comparison use `bench profile` (results/profile.md).",
     "curves": "Learning curves: evaluation return against environment steps; line = mean over seeds, shaded "
               "band = ± half a standard deviation across seeds (ddof = 0), as in the paper.",
 }
