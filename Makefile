@@ -32,7 +32,7 @@ run: $(STAMP)
 		--set start_steps=1000 update_after=1000 eval_episodes=3
 
 test: $(STAMP)
-	@$(VENV)/bin/python -m pytest -q tests
+	@$(VENV)/bin/python -m pytest tests
 
 clean-quickstart:
 	rm -rf $(QUICK_OUT)
