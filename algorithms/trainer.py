@@ -136,7 +136,7 @@ class Trainer:
         while self.step < cfg.total_steps:
             self.env_step()
             if self.step >= cfg.update_after and self.step % cfg.update_every == 0:
-                self.update_block(int(round(cfg.update_every * cfg.updates_per_step)))
+                self.update_block(round(cfg.update_every * cfg.updates_per_step))
             if self.step % cfg.eval_every == 0 or self.step == cfg.total_steps:
                 row = self.evaluate_row(sps=(self.step - s0) / max(time.perf_counter() - t0, 1e-9))
                 last_return = row["eval_return"]

@@ -62,7 +62,7 @@ class Interval:
 
     def text(self, bold: bool = False) -> str:
         p = f"**{self.point:.2f}**" if bold else f"{self.point:.2f}"
-        return f"{p} (1 seed: no CI)" if self.degenerate else f"{p} [{self.lo:.2f}, {self.hi:.2f}]"
+        return f"{p} (no CI)" if self.degenerate else f"{p} [{self.lo:.2f}, {self.hi:.2f}]"
 
 
 @dataclass
@@ -215,7 +215,7 @@ CAPTIONS = {
            "P(X > {baseline}) = probability that a random run of X beats a random run of {baseline} on the "
            "same task (ties ½), averaged over tasks; 0.5 = no difference. Brackets: 95% stratified bootstrap "
            "percentile CIs ({reps} replicates, runs resampled within each task, fixed seed). With 1 seed per "
-           "task the CI is degenerate and only the point estimate is shown. Best IQM and mean in bold.",
+           "task there is nothing to resample: '(no CI)' marks a point estimate alone. Best IQM and mean in bold.",
     "compute": "Compute per environment step, from the compute stats every `bench run` run stores "
                "(`run_stats`, measured by `bench.compute.ComputeInstrument`; mean over seeds): "
                "floating-point operations of the learner's updates (sampled with torch's FLOP counter) "

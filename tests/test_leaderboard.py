@@ -90,7 +90,7 @@ def test_single_seed_gives_degenerate_interval_and_says_so(loaded):
     one = frame[frame["seed"] == 0]
     agg = leaderboard.aggregates(one)
     assert all(iv.degenerate and iv.lo == iv.point == iv.hi for iv in agg.iqm.values())
-    assert "(1 seed: no CI)" in leaderboard.render_markdown(one, runs, agg=agg)
+    assert "(no CI)" in leaderboard.render_markdown(one, runs, agg=agg)
 
 
 def test_single_algorithm_has_nothing_to_aggregate(loaded):
