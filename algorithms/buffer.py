@@ -76,7 +76,7 @@ class ReplayBuffer:
             paper's numbers.
     """
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int = 0,
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, seed: int | np.random.SeedSequence = 0,
                  cross_truncation: bool = False):
         self.capacity = _positive_int(capacity, "capacity")
         self.obs_dim = _positive_int(obs_dim, "obs_dim")

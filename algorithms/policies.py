@@ -86,7 +86,14 @@ class EntropyPolicy(nn.Module):
         return self.log_alpha.detach().exp()
 
     def bootstrap_value(self, critics: CriticSet, next_obs_MO: torch.Tensor) -> torch.Tensor:
-        """Soft value V'(s') = min_c Q'_c(s', a') − α log π(a'|s'), a' ~ π(·|s')."""
+        """Soft value V'(s') = min_c Q'_c(s', a') − α log π(a'|s'), a' ~ π(·|s').
+
+        With a k-step backup (``sac-<n>``, ``sac-<n>-<mix>``) the entropy bonus enters only at the
+        bootstrap state s_{t+m}; the bonuses −α Σ_{0<i<m} γ^i log π(a_{t+i}|s_{t+i}) of the steps
+        in between are left out (the window carries rewards, not the behaviour's log-probabilities;
+        Tianshou's SAC with estimation_step > 1 does the same). So Q̂(k) of SAC carries less entropy credit as k grows,
+        and SAC's backup gaps include that offset besides any overestimation.
+        """
         a, logp = self.actor(next_obs_MO)
         return critics.bootstrap(next_obs_MO, a) - self.alpha * logp
 

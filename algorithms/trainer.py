@@ -50,11 +50,13 @@ class ActionScaler:
     def __init__(self, low: np.ndarray, high: np.ndarray):
         low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-            low, high = np.where(np.isfinite(low), low, -1.0), np.where(np.isfinite(high), high, 1.0)
-        self.low, self.high = low, high
+            raise ValueError("action space has non-finite bounds; cannot scale actions from [-1, 1]")
+        self.shape = low.shape  # the env's action shape; the learner works on the flat [A] vector
+        self.low, self.high = low.ravel(), high.ravel()
 
     def to_env(self, a: np.ndarray) -> np.ndarray:
-        return self.low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)
+        """[A] action in [-1, 1] → the env's bounds and shape."""
+        return (self.low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)).reshape(self.shape)
 
 
 class Aggregator:
@@ -99,10 +101,12 @@ class Trainer:
         obs_dim = int(np.prod(self.env.observation_space.shape))
         act_dim = int(np.prod(space.shape))
         self.learner = ActorCritic(cfg, obs_dim, act_dim)
-        self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.total_steps), obs_dim, act_dim, seed=cfg.seed,
+        # Independent streams for sampling, acting and diagnostics (diagnostics never perturb learning).
+        buffer_seed, act_seed, diag_seed = np.random.SeedSequence(cfg.seed).spawn(3)
+        self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.total_steps), obs_dim, act_dim, seed=buffer_seed,
                                    cross_truncation=cfg.cross_truncation)
-        self.rng = np.random.default_rng(cfg.seed)
-        self.diag_rng = np.random.default_rng(cfg.seed + 7)  # diagnostics never perturb learning
+        self.rng = np.random.default_rng(act_seed)
+        self.diag_rng = np.random.default_rng(diag_seed)
         self.hooks = list(hooks)
         self._step_hooks = [h for h in self.hooks if hasattr(h, "on_step")]
         self._update_hooks = [h for h in self.hooks if hasattr(h, "on_update")]
@@ -168,7 +172,7 @@ class Trainer:
             self.obs, _ = self.env.reset()
             self.ep_return, self.ep_len = 0.0, 0
         else:
-            self.obs = next_obs
+            self.obs = np.array(next_obs, copy=True)  # an env may reuse its array in place
 
     def update_block(self, count: int) -> None:
         cfg = self.cfg

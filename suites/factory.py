@@ -91,6 +91,9 @@ def resolve_env_id(env_id: str) -> str:
             raise UnknownEnv(
                 f"env {env_id!r} has a {type(space).__name__} action space; overbench needs a continuous (Box) one"
             )
+        if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+            raise UnknownEnv(f"env {env_id!r} has an unbounded action space; overbench scales actions from "
+                             "[-1, 1] to finite Box bounds")
         _INFO[env_id] = {
             "env_id": env_id,
             "obs_dim": int(gym.spaces.flatdim(env.observation_space)),

@@ -387,6 +387,15 @@ def test_action_scaler_asymmetric_bounds():
     np.testing.assert_allclose(scaler.to_env(np.array([5.0, -5.0])), [1.0, -2.0])  # clipped
 
 
+def test_action_scaler_keeps_the_env_shape_and_rejects_unbounded_spaces():
+    scaler = ActionScaler(np.zeros((2, 2)), np.full((2, 2), 2.0))
+    out = scaler.to_env(np.array([-1.0, 0.0, 1.0, 0.5]))  # the learner's flat [A] action
+    assert out.shape == (2, 2)
+    np.testing.assert_allclose(out, [[0.0, 1.0], [2.0, 1.5]])
+    with pytest.raises(ValueError, match="non-finite"):
+        ActionScaler(np.array([-np.inf]), np.array([1.0]))
+
+
 # ---------------------------------------------------------------- tier 2: smoke run of every entry
 
 SMOKE = ["total_steps=300", "start_steps=100", "update_after=100", "update_every=50", "eval_every=300",
