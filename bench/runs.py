@@ -13,6 +13,7 @@ import json
 import os
 import platform
 import socket
+import subprocess
 import tempfile
 import traceback
 from dataclasses import dataclass
@@ -67,7 +68,28 @@ def package_versions() -> dict[str, str]:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             pass
+    commit = source_commit()
+    if commit:
+        out["commit"] = commit
     return out
+
+
+def source_commit() -> str | None:
+    """The git commit of this source tree (``-dirty`` with uncommitted source changes); None outside git."""
+    root = Path(__file__).resolve().parent.parent
+
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=5, check=False)
+
+    try:
+        sha = git("rev-parse", "--short", "HEAD")
+        if sha.returncode != 0:
+            return None
+        dirty = git("status", "--porcelain", "--untracked-files=no", "--",
+                    "algorithms", "bench", "suites", "pyproject.toml").stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return sha.stdout.strip() + ("-dirty" if dirty else "")
 
 
 def machine_description() -> str:

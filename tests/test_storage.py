@@ -180,3 +180,17 @@ def test_concurrent_writer_processes(tmp_path):
         df = store.metrics_frame()
         assert df.groupby("run_id").size().to_dict() == {"run-0": 200, "run-1": 200, "run-2": 200}
         assert isinstance(df, pd.DataFrame)
+
+
+def test_package_versions_name_the_machine_and_the_source_commit():
+    import re
+    from pathlib import Path
+
+    from bench.runs import package_versions
+
+    v = package_versions()
+    assert {"python", "machine", "torch", "gymnasium"} <= set(v)
+    if (Path(__file__).resolve().parent.parent / ".git").exists():
+        assert re.fullmatch(r"[0-9a-f]{7,40}(-dirty)?", v["commit"]), v["commit"]
+    else:  # an exported tree: no commit rather than a made-up one
+        assert "commit" not in v
