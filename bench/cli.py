@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from rich.console import Console
 
@@ -87,6 +88,41 @@ def default_db(out: str) -> str:
     return f"sqlite:///{os.path.join(out, 'overbench.db')}"
 
 
+def sqlite_file(db: str) -> str | None:
+    """The file of a SQLite URL ('' for an in-memory database); None for other backends."""
+    import sqlalchemy as sa
+
+    from bench.storage import BadDatabaseURL
+
+    try:
+        url = sa.make_url(db)
+    except Exception:  # noqa: BLE001 -- sqlalchemy raises ArgumentError or ValueError
+        raise BadDatabaseURL(f"cannot parse database URL {db!r}") from None
+    if url.get_backend_name() != "sqlite":
+        return None
+    name = url.database or ""
+    return "" if name == ":memory:" or name.startswith("file::memory:") else name
+
+
+def require_db(db: str) -> None:
+    """Bad input unless ``db`` names a database that exists (reading commands create nothing)."""
+    path = sqlite_file(db)
+    if path is not None and (not path or not os.path.exists(path)):
+        raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
+
+
+def writable_dir(path: str, flag: str = "--out") -> str:
+    """Bad input unless ``path`` is, or can be created as, a writable directory (creates nothing)."""
+    p = Path(path).absolute()
+    existing = next(q for q in (p, *p.parents) if q.exists())
+    if not existing.is_dir():
+        where = "is a file" if existing == p else f"is inside a file ({existing})"
+        raise BadInput(f"cannot use {flag} {path}: it {where}")
+    if not os.access(existing, os.W_OK):
+        raise BadInput(f"cannot use {flag} {path}: {existing} is not writable")
+    return path
+
+
 # -- commands ------------------------------------------------------------------------------------
 def cmd_list(args, console: Console) -> int:
     from rich.table import Table
@@ -139,7 +175,9 @@ def plan_run(args) -> tuple[list, str]:
         raise BadInput("bench run needs --algos (e.g. ddpg,td3 or a set: " + ", ".join(registry.SETS) + ")")
     suite = suites.get_suite(args.suite) if args.suite else None
     envs = [e.strip() for e in args.envs.split(",") if e.strip()] if args.envs else list(suite.env_ids)
-    envs = [suites.resolve_env_id(e) for e in envs]
+    if not envs:
+        raise BadInput(f"--envs {args.envs!r} names no env (e.g. --envs HopperBulletEnv-v0,Pendulum-v1)")
+    envs = [suites.resolve_env_id(e) for e in dict.fromkeys(envs)]
     specs = registry.expand(args.algos, skip_unavailable=True)
     asked = {m for item in args.algos.lower().split(",") for m in registry.SETS.get(item.strip(), ())}
     skipped = sorted(asked & set(registry.MODEL_BASED))
@@ -152,7 +190,11 @@ def plan_run(args) -> tuple[list, str]:
         overrides.append(f"eval_every={args.eval_every}")
     algos = [(s.id, apply_overrides(s.config(), overrides)) for s in specs]
     grid = make_grid(algos, envs, list(range(args.seeds)), suite=suite.name if suite else None)
-    return grid, args.db or default_db(args.out)
+    db = args.db or default_db(args.out)
+    if sqlite_file(db) == "":
+        raise BadInput(f"--db {db}: an in-memory SQLite database cannot be shared by the worker processes; "
+                       "give a file (sqlite:///PATH) or a server URL")
+    return grid, db
 
 
 def cmd_run(args, console: Console) -> int:
@@ -164,13 +206,14 @@ def cmd_run(args, console: Console) -> int:
 
     if args.resume and not (args.suite or args.envs or args.algos):
         db = args.db or default_db(args.out)
-        if db.startswith("sqlite:///") and not os.path.exists(db[len("sqlite:///"):]):
-            raise BadInput(f"no database at {db} to resume (run `bench run` first or pass --db)")
+        require_db(db)
+        writable_dir(args.out)
         store = Store(db)
         grid = [RunSpec(r["id"], r["algo"], r["env"], r["seed"], r["config"], r.get("suite"))
                 for r in store.runs(status=("queued", "running", "failed"))]
     else:
         grid, db_url = plan_run(args)
+        writable_dir(args.out)
         store = Store(db_url)
         for spec in grid:
             store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=spec.seed, config=spec.config,
@@ -204,8 +247,8 @@ def cmd_leaderboard(args, console: Console) -> int:
     if unknown or not formats:
         raise BadInput(f"unknown --format {','.join(unknown) or args.format!r} (valid: md, csv)")
     db = args.db or default_db(args.out)
-    if db.startswith("sqlite:///") and not os.path.exists(db[len("sqlite:///"):]):
-        raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
+    require_db(db)
+    writable_dir(args.out)
     paths = leaderboard.write(Store(db), args.out, formats, console=console)
     console.print("written: " + ", ".join(str(p) for p in paths))
     return 0
@@ -216,8 +259,8 @@ def cmd_plot(args, console: Console) -> int:
     from bench.storage import Store
 
     db = args.db or default_db(os.path.dirname(os.path.normpath(args.out)) or ".")  # results/plots -> results
-    if db.startswith("sqlite:///") and not os.path.exists(db[len("sqlite:///"):]):
-        raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
+    require_db(db)
+    writable_dir(args.out)
     paths = plots.write(Store(db), args.out)
     console.print(f"written: {len(paths)} file(s) in {args.out}")
     return 0
@@ -230,6 +273,7 @@ def cmd_profile(args, console: Console) -> int:
     from bench import profile
 
     specs, skipped, env_id = profile.plan(args.algos, args.env)
+    writable_dir(args.out)  # before minutes of profiling
     command = f"bench profile --algos {args.algos} --env {args.env} --updates {args.updates}"
     if args.warmup != 1000:
         command += f" --warmup {args.warmup}"
@@ -248,7 +292,6 @@ def cmd_profile(args, console: Console) -> int:
             print(json.dumps(result.to_json()), flush=True)
     else:
         profile.print_tables(results, console, peak)
-    os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "profile.md")
     with open(path, "w") as f:
         f.write(profile.render_markdown(results, command=command, env_id=env_id, updates=args.updates,

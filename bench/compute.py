@@ -383,13 +383,13 @@ class ComputeInstrument:
         return out
 
 
-def compute_columns(store) -> pd.DataFrame:
+def compute_columns(store, run_ids=None) -> pd.DataFrame:
     """Leaderboard compute columns: ``env, algo, flops_per_env_step, ms_per_env_step`` (means over the
-    runs' ``run_stats``), one row per (env, algo) with stats, sorted."""
+    ``run_stats`` of ``run_ids``, default all runs), one row per (env, algo) with stats, sorted."""
     import pandas as pd
 
     cols = ["env", "algo", "flops_per_env_step", "ms_per_env_step"]
-    frame = store.run_stats_frame()
+    frame = store.run_stats_frame(run_ids=run_ids)
     if frame.empty or not {"flops_per_env_step", "ms_per_env_step"} & set(frame.columns):
         return pd.DataFrame(columns=cols)
     for c in cols[2:]:

@@ -172,13 +172,13 @@ def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELI
     return agg
 
 
-def compute_frame(store) -> pd.DataFrame | None:
-    """``bench.compute.compute_columns(store)`` (env, algo, flops_per_env_step, ms_per_env_step), if any."""
+def compute_frame(store, run_ids=None) -> pd.DataFrame | None:
+    """``bench.compute.compute_columns`` (env, algo, flops_per_env_step, ms_per_env_step) of ``run_ids``."""
     try:
         from bench.compute import compute_columns
     except (ImportError, AttributeError):
         return None
-    df = compute_columns(store)
+    df = compute_columns(store, run_ids=run_ids)
     return df if df is not None and len(df) else None
 
 
@@ -324,6 +324,7 @@ def render_markdown(frame: pd.DataFrame, runs: pd.DataFrame, last_k: int = LAST_
     lines = ["# overbench leaderboard", "", f"- Budget: {budget}", f"- Evaluation every {evals}",
              f"- Settings shared by all runs that differ from the defaults: {overrides}",
              f"- Machine: {', '.join(h['hosts']) or 'unknown'}; versions: {versions}",
+             *(f"- Left out: {x}" for x in runs.attrs.get("left_out", [])),
              f"- Generated: {h['date']} on {h['built_on']} by `bench leaderboard` from the run database", ""]
     if envs:
         lines += ["## Summary", "", *_summary(t, agg, envs), ""]
@@ -431,9 +432,38 @@ def print_rich(frame: pd.DataFrame, console, last_k: int = LAST_K, reps: int = B
         console.print(table)
 
 
+def one_config_per_cell(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+    """Keep, per (env, algo), the runs of one config (seed aside); return them and what was left out.
+
+    Two configs of one algorithm on one task (a 5k-step quick run beside 30k-step runs, or
+    ``--set n=5`` on a preset) would otherwise be averaged into one cell. The config with the most
+    runs is kept (ties: the most recently finished); the others are named in the header.
+    """
+    if not len(runs) or "config" not in runs:
+        return runs, []
+
+    def variant(cfg) -> str:
+        return json.dumps({k: v for k, v in (cfg or {}).items() if k != "seed"}, sort_keys=True, default=str)
+
+    runs = runs.assign(_variant=runs["config"].map(variant))
+    keep, left_out = [], []
+    for (env, algo), group in runs.groupby(["env", "algo"], sort=True):
+        sizes = group.groupby("_variant").agg(n=("id", "size"), last=("finished", "max"))
+        best = sizes.sort_values(["n", "last"], ascending=False, na_position="last").index[0]
+        keep.append(group[group["_variant"] == best])
+        for v, row in sizes.drop(index=best).iterrows():
+            kept, other = json.loads(best), json.loads(v)
+            diff = ", ".join(f"{k}={other.get(k)} instead of {kept.get(k)}"
+                             for k in sorted(set(kept) | set(other)) if kept.get(k) != other.get(k))
+            left_out.append(f"{row['n']} run(s) of {algo} on {env} with another config ({diff})")
+    return pd.concat(keep).drop(columns="_variant"), left_out
+
+
 def load(store, status: tuple[str, ...] = ("done",)) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(metrics frame, runs frame) restricted to runs with the given status."""
-    runs = store.runs_frame(status=list(status))
+    """(metrics frame, runs frame) restricted to runs with the given status, one config per cell
+    (:func:`one_config_per_cell`; what it leaves out is in ``runs.attrs['left_out']``)."""
+    runs, left_out = one_config_per_cell(store.runs_frame(status=list(status)))
+    runs.attrs["left_out"] = left_out
     frame = store.metrics_frame(run_ids=runs["id"].tolist() if len(runs) else [])
     return frame, runs
 
@@ -447,7 +477,7 @@ def write(store, out: str | Path, formats: tuple[str, ...] = ("md", "csv"), cons
     frame, runs = load(store)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    compute = compute_frame(store)
+    compute = compute_frame(store, run_ids=runs["id"].tolist() if len(runs) else [])
     agg = aggregates(frame, last_k)
     paths = []
     if "md" in formats:

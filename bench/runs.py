@@ -49,14 +49,18 @@ def _norm(value):
 
 def make_grid(algos: list[tuple[str, Config]], envs: list[str], seeds: list[int],
               suite: str | None = None) -> list[RunSpec]:
-    """Expand algorithms × envs × seeds into :class:`RunSpec` s (env-major, seeds innermost)."""
-    specs = []
+    """Expand algorithms × envs × seeds into :class:`RunSpec` s (env-major, seeds innermost).
+
+    A run named twice (``--envs A,A``, ``--algos ddpg,ddpg-1``) appears once.
+    """
+    specs: dict[str, RunSpec] = {}
     for env in envs:
         for algo, base in algos:
             for seed in seeds:
                 cfg = dataclasses.replace(base, seed=seed).to_dict()
-                specs.append(RunSpec(run_id_for(algo, env, seed, cfg), algo, env, seed, cfg, suite))
-    return specs
+                run_id = run_id_for(algo, env, seed, cfg)
+                specs.setdefault(run_id, RunSpec(run_id, algo, env, seed, cfg, suite))
+    return list(specs.values())
 
 
 def package_versions() -> dict[str, str]:
@@ -106,6 +110,24 @@ def machine_description() -> str:
 # -- checkpoints -------------------------------------------------------------------------------
 def run_dir(results_dir: str | Path, run_id: str) -> Path:
     return Path(results_dir) / "runs" / run_id
+
+
+def usable_checkpoint(state: dict | None, spec: RunSpec, store) -> dict | None:
+    """``state`` if it belongs to this run in this database, else None (the run starts afresh).
+
+    A checkpoint at step S > 0 is used only when its config equals the run's and the database
+    holds the evaluation row at S (a checkpoint left beside a new or different database would
+    otherwise skip the evaluations up to S).
+    """
+    if state is None:
+        return None
+    step = int(state.get("counters", {}).get("step", 0))
+    def canonical(cfg: dict | None) -> str:
+        return json.dumps(cfg, sort_keys=True, default=str)  # tuples and lists alike
+
+    if canonical(state.get("cfg")) != canonical(spec.config) or (step > 0 and step not in store.metric_steps(spec.run_id)):
+        return None
+    return state
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -165,9 +187,10 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
     try:
         store.mark_running(spec.run_id, host=socket.gethostname(), versions=package_versions())
         trainer = Trainer(cfg, spec.env, hooks=(instrument, compute))
-        state = load_checkpoint(ckpt_path)
+        state = usable_checkpoint(load_checkpoint(ckpt_path), spec, store)
         if state is not None:
             trainer.load_state_dict(state)
+        start_step = trainer.step
         compute.attach(trainer)  # counts from here: a resumed run's stats cover its last segment
         store.truncate_metrics(spec.run_id, after_step=trainer.step)
         store.set_step(spec.run_id, trainer.step)
@@ -180,7 +203,8 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
             emit("eval", step, row["eval_return"])
 
         trainer.train(on_eval=on_eval, on_progress=lambda step, ret: emit("progress", step, ret))
-        store.log_run_stats(spec.run_id, compute.totals())
+        if trainer.step > start_step:  # a run resumed at its last step keeps the stats it has
+            store.log_run_stats(spec.run_id, compute.totals())
         store.mark_done(spec.run_id)
         emit("done", trainer.step)
         return "done"

@@ -355,6 +355,12 @@ class Store:
             [{"run_id": run_id, "step": step, "name": k, "value": _as_value(v)} for k, v in values.items()],
         )
 
+    def metric_steps(self, run_id: str, name: str = "eval_return") -> set[int]:
+        """The steps at which ``run_id`` has a row for metric ``name``."""
+        m = metrics_table
+        rows = self._read(sa.select(m.c.step).where(m.c.run_id == run_id, m.c.name == name))
+        return {int(r["step"]) for r in rows}
+
     def truncate_metrics(self, run_id: str, after_step: int) -> int:
         """Delete metric rows with ``step > after_step`` (at resume); returns how many were deleted."""
         m = metrics_table

@@ -211,6 +211,8 @@ BAD_INPUT = {
     "unusable --db": ([*RUN, "--db", "nosuch://x"], ["nosuch"]),
     "no --suite/--envs": (["run", "--algos", "ddpg"], ["--suite", "classic"]),
     "leaderboard format": (["leaderboard", "--format", "xml"], ["xml", "md", "csv"]),
+    "empty --envs": (["run", "--envs", ",", "--algos", "ddpg"], ["--envs", "names no env"]),
+    "in-memory --db": ([*RUN, "--db", "sqlite://"], ["in-memory", "sqlite:///PATH"]),
 }
 
 
@@ -228,6 +230,45 @@ def test_bad_input_exits_2_with_one_line(tmp_path, case):
     assert r.stdout == ""
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["leaderboard", "plot", "profile"])
+def test_out_that_is_a_file_is_bad_input(tmp_path, command):
+    url = f"sqlite:///{tmp_path}/overbench.db"
+    Store(url).close()  # an empty database, so the --out check is what fails
+    blocker = tmp_path / "afile"
+    blocker.write_text("keep me")
+    args = {"leaderboard": ["leaderboard", "--db", url], "plot": ["plot", "--db", url],
+            "profile": ["profile", "--algos", "ddpg", "--env", "Pendulum-v1"]}[command]
+    r = bench(tmp_path, *args, "--out", str(blocker), timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.splitlines() == [r.stderr.strip()] and "cannot use --out" in r.stderr, r.stderr
+    assert blocker.read_text() == "keep me"
+
+
+def test_grid_names_each_run_once():
+    cfg = registry.parse("ddpg").config()
+    grid = make_grid([("ddpg", cfg), ("ddpg", cfg)], ["Pendulum-v1", "Pendulum-v1"], [0, 1])
+    assert sorted(s.seed for s in grid) == [0, 1]
+    assert len({s.run_id for s in grid}) == 2
+
+
+def test_checkpoint_is_used_only_with_its_config_and_its_evaluation_rows(tmp_path):
+    from bench.runs import usable_checkpoint
+
+    store = Store(f"sqlite:///{tmp_path}/overbench.db")
+    (spec,) = make_grid([("ddpg", registry.parse("ddpg").config())], ["Pendulum-v1"], [0])
+    store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=spec.seed, config=spec.config,
+                     total_steps=spec.config["total_steps"])
+    state = {"cfg": dict(spec.config), "counters": {"step": 1000}}
+    assert usable_checkpoint(None, spec, store) is None
+    assert usable_checkpoint(state, spec, store) is None  # this database has no evaluation at 1000
+    store.log_metrics(spec.run_id, 1000, {"eval_return": -1.0})
+    assert usable_checkpoint(state, spec, store) is state
+    other = {**state, "cfg": {**spec.config, "batch_size": 7}}
+    assert usable_checkpoint(other, spec, store) is None  # another run's checkpoint
+    hidden_as_tuple = {**state, "cfg": {**spec.config, "hidden": tuple(spec.config["hidden"])}}
+    assert usable_checkpoint(hidden_as_tuple, spec, store) is hidden_as_tuple  # pickled vs JSON config
 
 
 # ------------------------------------------------------------------------------------------------ failures

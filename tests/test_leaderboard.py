@@ -110,6 +110,22 @@ def test_compute_columns_are_rendered_when_given(loaded):
     assert "flops_per_env_step,HopperBulletEnv-v0,ddpg,1.23457e+07" in csv
 
 
+def test_one_config_per_cell_keeps_the_larger_group_and_names_the_other():
+    t = pd.Timestamp("2026-01-01", tz="UTC")
+    runs = pd.DataFrame({
+        "id": ["a0", "a1", "q0", "b0"], "env": ["E", "E", "E", "E"], "algo": ["ddpg", "ddpg", "ddpg", "td3"],
+        "config": [{"seed": 0, "total_steps": 30000}, {"seed": 1, "total_steps": 30000},
+                   {"seed": 0, "total_steps": 5000}, {"seed": 0, "total_steps": 30000}],
+        "total_steps": [30000, 30000, 5000, 30000], "finished": [t, t, t + pd.Timedelta(hours=1), t]})
+    kept, left_out = leaderboard.one_config_per_cell(runs)
+    assert sorted(kept["id"]) == ["a0", "a1", "b0"]
+    assert left_out == ["1 run(s) of ddpg on E with another config (total_steps=5000 instead of 30000)"]
+    frame = pd.DataFrame({"run_id": ["a0"], "env": ["E"], "algo": ["ddpg"], "seed": [0], "step": [1],
+                          "eval_return": [1.0]})
+    kept.attrs["left_out"] = left_out
+    assert f"- Left out: {left_out[0]}" in leaderboard.render_markdown(frame, kept)
+
+
 # ------------------------------------------------------------------------------------------------ files
 def test_markdown_equals_expected_file(rendered):
     md = (rendered / "leaderboard.md").read_text()
