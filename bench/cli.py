@@ -277,7 +277,7 @@ def cmd_profile(args, console: Console) -> int:
     command = f"bench profile --algos {args.algos} --env {args.env} --updates {args.updates}"
     if args.warmup != 1000:
         command += f" --warmup {args.warmup}"
-    note = Console(stderr=True) if args.json else console
+    note = Console(stderr=True, width=None if sys.stderr.isatty() else 160) if args.json else console
     for algo in skipped:
         note.print(f"{algo}: not implemented yet (skipped)")
     t0 = time.perf_counter()
@@ -311,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     from bench.storage import BadDatabaseURL
 
     bad_input = (BadInput, ConfigError, UnknownAlgorithm, BadDatabaseURL, suites.UnknownSuite, suites.UnknownEnv)
-    console = Console()
+    console = Console(width=None if sys.stdout.isatty() else 160)  # a log file gets whole tables, not 80 columns
     try:
         args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args, console)
