@@ -121,12 +121,15 @@ def usable_checkpoint(state: dict | None, spec: RunSpec, store) -> dict | None:
     """
     if state is None:
         return None
-    step = int(state.get("counters", {}).get("step", 0))
+
     def canonical(cfg: dict | None) -> str:
         return json.dumps(cfg, sort_keys=True, default=str)  # tuples and lists alike
 
-    if canonical(state.get("cfg")) != canonical(spec.config) or (step > 0 and step not in store.metric_steps(spec.run_id)):
-        return None
+    step = int(state.get("counters", {}).get("step", 0))
+    if canonical(state.get("cfg")) != canonical(spec.config):
+        return None  # another run's checkpoint
+    if step > 0 and step not in store.metric_steps(spec.run_id):
+        return None  # its evaluations are not in this database
     return state
 
 
