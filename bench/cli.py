@@ -224,8 +224,10 @@ def cmd_run(args, console: Console) -> int:
     console.print(f"[bold]{len(grid)} run(s)[/]: {len(todo)} to run, {skipped} already finished "
                   f"(database {store.url})")
     total_steps = sum(s.config["total_steps"] for s in todo)
-    with LiveView(len(todo), total_steps, console=console, enabled=not args.no_progress) as view:
-        results = LocalExecutor(args.workers).run(todo, store.url, args.out, view.on_event)
+    results = {}
+    if todo:
+        with LiveView(len(todo), total_steps, console=console, enabled=not args.no_progress) as view:
+            results = LocalExecutor(args.workers).run(todo, store.url, args.out, view.on_event)
     bad = {rid: st for rid, st in results.items() if st != "done"}
     done = sum(1 for st in results.values() if st == "done")
     console.print(f"[bold]finished:[/] {done} done, {len(bad)} failed or diverged")
