@@ -88,24 +88,10 @@ def default_db(out: str) -> str:
     return f"sqlite:///{os.path.join(out, 'overbench.db')}"
 
 
-def sqlite_file(db: str) -> str | None:
-    """The file of a SQLite URL ('' for an in-memory database); None for other backends."""
-    import sqlalchemy as sa
-
-    from bench.storage import BadDatabaseURL
-
-    try:
-        url = sa.make_url(db)
-    except Exception:  # noqa: BLE001 -- sqlalchemy raises ArgumentError or ValueError
-        raise BadDatabaseURL(f"cannot parse database URL {db!r}") from None
-    if url.get_backend_name() != "sqlite":
-        return None
-    name = url.database or ""
-    return "" if name == ":memory:" or name.startswith("file::memory:") else name
-
-
 def require_db(db: str) -> None:
     """Bad input unless ``db`` names a database that exists (reading commands create nothing)."""
+    from bench.storage import sqlite_file
+
     path = sqlite_file(db)
     if path is not None and (not path or not os.path.exists(path)):
         raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
@@ -190,6 +176,8 @@ def plan_run(args) -> tuple[list, str]:
         overrides.append(f"eval_every={args.eval_every}")
     algos = [(s.id, apply_overrides(s.config(), overrides)) for s in specs]
     grid = make_grid(algos, envs, list(range(args.seeds)), suite=suite.name if suite else None)
+    from bench.storage import sqlite_file
+
     db = args.db or default_db(args.out)
     if sqlite_file(db) == "":
         raise BadInput(f"--db {db}: an in-memory SQLite database cannot be shared by the worker processes; "

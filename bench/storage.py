@@ -151,10 +151,25 @@ def _one_line(err: BaseException) -> str:
     return text.splitlines()[0] if text else type(err).__name__
 
 
+def _sqlite_file(url: sa.URL) -> str:
+    """The file of a parsed SQLite URL, '' for an in-memory database."""
+    db = url.database or ""
+    return "" if db == ":memory:" or db.startswith("file::memory:") else db
+
+
+def sqlite_file(url: str) -> str | None:
+    """The file of a SQLite URL ('' for an in-memory database); None for other backends."""
+    try:
+        parsed = make_url(url)
+    except (ArgumentError, ValueError):
+        raise BadDatabaseURL(f"cannot parse database URL {url!r}") from None
+    return _sqlite_file(parsed) if parsed.get_backend_name() == "sqlite" else None
+
+
 def _sqlite_engine(url: sa.URL) -> Engine:
     """An engine for a SQLite URL: WAL, busy timeout and ``BEGIN IMMEDIATE`` for write transactions."""
-    db = url.database or ""
-    in_memory = db in ("", ":memory:") or db.startswith("file::memory:")
+    db = _sqlite_file(url)
+    in_memory = not db
     if not in_memory:
         path = Path(db)
         try:
