@@ -111,21 +111,23 @@ class ActorCritic:
 
     def critic_step(self, obs_BO: torch.Tensor, act_BA: torch.Tensor, target_B: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²; one Adam step. Returns (loss [], Q [C, B]), detached."""
-        q_CB = self.critics(obs_BO, act_BA)
-        loss = (q_CB - target_B).square().mean(dim=1).sum()
-        self.critic_opt.step(torch.autograd.grad(loss, self.critic_opt.params))
-        return loss.detach(), q_CB.detach()
+        """L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²; one Adam step. Returns (loss [], Q [C, B]).
+
+        By hand: ∂L/∂Q_c = 2 (Q_c − Q̂) / B, back-propagated through the critics' weights (no input
+        gradient) — :meth:`algorithms.networks.CriticSet.backprop`, no autograd graph.
+        """
+        q_CB, tape = self.critics.run(obs_BO, act_BA)
+        diff_CB = q_CB - target_B
+        loss = diff_CB.square().mean(dim=1).sum()
+        grads, _ = self.critics.backprop(tape, diff_CB.mul_(2.0 / diff_CB.shape[1]))
+        self.critic_opt.step(grads)
+        return loss, q_CB
 
     def actor_step(self, obs_BO: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """One policy step with the critics frozen. Returns (actor loss [], entropy [] or None), detached."""
-        for p in self.critic_opt.params:  # the actor step must not touch critic weights
-            p.requires_grad_(False)
-        loss, extra = self.policy.loss(self.critics, obs_BO)
-        self.policy.step(loss)
-        for p in self.critic_opt.params:
-            p.requires_grad_(True)
-        return loss.detach(), extra.get("entropy")
+        """One policy step with the critics frozen (:meth:`Policy.improve`: it never computes a critic
+        weight gradient). Returns (actor loss [], entropy [] or None)."""
+        loss, extra = self.policy.improve(self.critics, obs_BO)
+        return loss, extra.get("entropy")
 
     def sync_targets(self) -> None:
         """θ⁻ ← (1−τ)θ⁻ + τθ for critics and (if any) the target actor, in one foreach op."""

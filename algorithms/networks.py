@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from algorithms.fastmlp import mlp_forward, mlp_infer, squashed_gaussian
+from algorithms.fastmlp import Tape, mlp_backprop, mlp_forward, mlp_infer, mlp_run, squashed_gaussian
 
 
 def _init_layers(sizes: list[int], count: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
@@ -30,6 +30,15 @@ def _init_layers(sizes: list[int], count: int) -> tuple[list[torch.Tensor], list
     biases = [torch.stack([net[i].bias.detach()[None] for net in per_net]).contiguous()
               for i in range(len(sizes) - 1)]
     return weights, biases
+
+
+def _hooked(module: nn.Module, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Fire ``module``'s forward hooks for a :meth:`run` as a call would (so whoever counts network
+    evaluations, e.g. the compute instrument, sees every one); a hook's return value replaces ``y``."""
+    for hook in module._forward_hooks.values():
+        out = hook(module, (x,), y)
+        y = y if out is None else out
+    return y
 
 
 class EnsembleMLP(nn.Module):
@@ -53,20 +62,53 @@ class EnsembleMLP(nn.Module):
         for i, (w, b) in enumerate(zip(weights, biases)):
             setattr(self, f"w{i}", nn.Parameter(w))
             setattr(self, f"b{i}", nn.Parameter(b))
+        self._views()
+
+    def _views(self) -> None:
         # members are views, not submodules: they own no parameters and stay out of state_dict()
-        object.__setattr__(self, "members", tuple(EnsembleMember(self, c) for c in range(count)))
+        object.__setattr__(self, "members", tuple(EnsembleMember(self, c) for c in range(self.count)))
+        detached = [p.detach() for p in self.params()]  # views on the same storage: follow every in-place step
+        object.__setattr__(self, "_detached", detached)
+        object.__setattr__(self, "_member_detached", [[p[c] for p in detached] for c in range(self.count)])
 
     def params(self) -> list[torch.Tensor]:
         """[w0, b0, w1, b1, …]: the layout :func:`algorithms.fastmlp.mlp_forward` takes."""
         return [getattr(self, f"{kind}{i}") for i in range(len(self.sizes) - 1) for kind in "wb"]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() == 2:
-            x = x.expand(self.count, *x.shape)
         y = mlp_forward(x, self.params(), self.out_act)
         if any(m._forward_hooks for m in self.members):
-            y = self._report_to_members(x[0], y)
+            y = self._report_to_members(x if x.dim() == 2 else x[0], y)
         return y
+
+    def run(self, x: torch.Tensor, member: int | None = None) -> tuple[torch.Tensor, Tape]:
+        """Without autograd: (y [C, B, out], or [B, out] of network ``member`` alone; its :class:`Tape`).
+        ``x`` [B, in] (shared) or [C, B, in]. The learner's update path (see :meth:`backprop`)."""
+        if self.count == 1 and member is None:  # an ensemble of one: plain 2-D products
+            y, tape = mlp_run(x if x.dim() == 2 else x[0], self._member_detached[0], self.out_act)
+            y, tape.single = y[None], True
+            return _hooked(self.members[0], tape.x, y[0])[None] if self.members[0]._forward_hooks else y, tape
+        params = self._detached if member is None else self._member_detached[member]
+        y, tape = mlp_run(x, params, self.out_act)
+        tape.member = member
+        if member is not None:
+            return _hooked(self.members[member], x, y), tape
+        if any(m._forward_hooks for m in self.members):
+            y = self._report_to_members(x if x.dim() == 2 else x[0], y)
+        return y, tape
+
+    def backprop(self, tape: Tape, g: torch.Tensor, need_w: bool = True, need_x: bool = False
+                 ) -> tuple[list[torch.Tensor] | None, torch.Tensor | None]:
+        """Gradients of ⟨g, y⟩ for a :meth:`run` (``g`` shaped like its y): (gradients in :meth:`params`'
+        layout or None, the input's gradient or None; a shared [B, in] input gets the sum over members)."""
+        if tape.member is not None and need_w:
+            raise ValueError("weight gradients of one member alone are not supported; run the ensemble")
+        if tape.single:
+            grads, g_x = mlp_backprop(tape, self._member_detached[0], g[0], need_w, need_x)
+            grads = None if grads is None else [t.view(p.shape) for t, p in zip(grads, self._detached)]
+            return grads, g_x
+        params = self._detached if tape.member is None else self._member_detached[tape.member]
+        return mlp_backprop(tape, params, g, need_w, need_x)
 
     def _report_to_members(self, x_B: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         parts = list(y.unbind(0))
@@ -92,7 +134,7 @@ class EnsembleMLP(nn.Module):
         new.sizes, new.count, new.out_act = list(self.sizes), self.count, self.out_act
         for name, p in self.named_parameters(recurse=False):
             setattr(new, name, nn.Parameter(p.detach().clone(), requires_grad=p.requires_grad))
-        object.__setattr__(new, "members", tuple(EnsembleMember(new, c) for c in range(self.count)))
+        new._views()
         return new
 
 
@@ -136,12 +178,35 @@ class MLP(nn.Module):
         for i, (w, b) in enumerate(zip(weights, biases)):
             setattr(self, f"w{i}", nn.Parameter(w[0]))
             setattr(self, f"b{i}", nn.Parameter(b[0, 0]))
+        self._views()
+
+    def _views(self) -> None:
+        object.__setattr__(self, "_detached", [p.detach() for p in self.params()])
+
+    def __deepcopy__(self, memo):
+        new = MLP.__new__(MLP)
+        memo[id(self)] = new
+        nn.Module.__init__(new)
+        new.sizes, new.out_act = list(self.sizes), self.out_act
+        for name, p in self.named_parameters(recurse=False):
+            setattr(new, name, nn.Parameter(p.detach().clone(), requires_grad=p.requires_grad))
+        new._views()
+        return new
 
     def params(self) -> list[torch.Tensor]:
         return [getattr(self, f"{kind}{i}") for i in range(len(self.sizes) - 1) for kind in "wb"]
 
     def forward(self, x_B: torch.Tensor) -> torch.Tensor:
         return mlp_forward(x_B, self.params(), self.out_act)
+
+    def run(self, x_B: torch.Tensor) -> tuple[torch.Tensor, Tape]:
+        """Without autograd: (y [B, out], its :class:`Tape`); see :meth:`EnsembleMLP.run`."""
+        return mlp_run(x_B, self._detached, self.out_act)
+
+    def backprop(self, tape: Tape, g_BO: torch.Tensor, need_w: bool = True, need_x: bool = False
+                 ) -> tuple[list[torch.Tensor] | None, torch.Tensor | None]:
+        """Gradients of ⟨g, y⟩ for a :meth:`run`: (gradients in :meth:`params`' layout or None, dL/dx or None)."""
+        return mlp_backprop(tape, self._detached, g_BO, need_w, need_x)
 
 
 class DeterministicActor(nn.Module):
@@ -153,6 +218,15 @@ class DeterministicActor(nn.Module):
 
     def forward(self, obs_BO: torch.Tensor) -> torch.Tensor:
         return self.net(obs_BO)
+
+    def run(self, obs_BO: torch.Tensor) -> tuple[torch.Tensor, Tape]:
+        """μ(s) [B, A] without autograd, and its tape (:meth:`MLP.run`; this module's hooks fire)."""
+        y, tape = self.net.run(obs_BO)
+        return _hooked(self, obs_BO, y), tape
+
+    def backprop(self, tape: Tape, g_BA: torch.Tensor) -> list[torch.Tensor]:
+        """∂⟨g, μ(s)⟩/∂θ_μ for a :meth:`run` (no input gradient)."""
+        return self.net.backprop(tape, g_BA)[0]
 
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -192,6 +266,16 @@ class SquashedGaussianActor(nn.Module):
         eps = torch.randn(out.shape[0], self.act_dim)
         return squashed_gaussian(out, eps, LOG_STD_MIN, LOG_STD_MAX)
 
+    def run(self, obs_BO: torch.Tensor) -> tuple[torch.Tensor, Tape]:
+        """The network output [μ | log σ] [B, 2A] without autograd, and its tape (:meth:`MLP.run`);
+        the sampling head is :func:`algorithms.fastmlp.squashed_gaussian_forward` (this module's hooks fire)."""
+        y, tape = self.net.run(obs_BO)
+        return _hooked(self, obs_BO, y), tape
+
+    def backprop(self, tape: Tape, g_B2A: torch.Tensor) -> list[torch.Tensor]:
+        """∂⟨g, out⟩/∂θ_π for a :meth:`run` (no input gradient)."""
+        return self.net.backprop(tape, g_B2A)[0]
+
     def sample(self, obs_BO: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
         """An action a ~ π(·|s) [B, A] without log π, on ``params`` (detached views: no autograd)."""
         out = mlp_infer(obs_BO, params)
@@ -221,10 +305,12 @@ class CriticSet(nn.Module):
     ``bootstrap(obs, act) -> [B]`` is the value the backups bootstrap from: the target critic
     for C = 1, the clipped minimum over target critics for C = 2 (TD3, Fujimoto et al. 2018).
     ``nets[c]`` / ``targets[c]`` are the single critics (views, see :class:`EnsembleMLP`).
+    :meth:`run` / :meth:`backprop` are the no-autograd path of the learner's update.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], count: int):
         super().__init__()
+        self.obs_dim = obs_dim
         self.nets = EnsembleMLP([obs_dim + act_dim, *hidden, 1], count)
         self.targets = copy.deepcopy(self.nets)
         self.targets.requires_grad_(False)
@@ -241,11 +327,24 @@ class CriticSet(nn.Module):
         return self.nets[0](torch.cat([obs_BO, act_BA], dim=-1)).squeeze(-1)
 
     def target(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
-        return self._run(self.targets, obs_BO, act_BA)
+        return self.targets.run(torch.cat([obs_BO, act_BA], dim=-1))[0].squeeze(-1)
 
     def bootstrap(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
         q_CB = self.target(obs_BO, act_BA)
         return q_CB[0] if len(q_CB) == 1 else q_CB.amin(dim=0)
+
+    def run(self, obs_BO: torch.Tensor, act_BA: torch.Tensor, member: int | None = None
+            ) -> tuple[torch.Tensor, Tape]:
+        """Q(s, a) [C, B] (or [B] of critic ``member``) without autograd, and the tape for :meth:`backprop`."""
+        q, tape = self.nets.run(torch.cat([obs_BO, act_BA], dim=-1), member)
+        return q.squeeze(-1), tape
+
+    def backprop(self, tape: Tape, g_q: torch.Tensor, need_w: bool = True
+                 ) -> tuple[list[torch.Tensor] | None, torch.Tensor | None]:
+        """For a :meth:`run` and g = ∂L/∂Q (shaped like its Q): (∂L/∂θ_Q if ``need_w``, else None;
+        ∂L/∂a [B, A] if not ``need_w`` — the actor's path through frozen critics — else None)."""
+        grads, g_x = self.nets.backprop(tape, g_q.unsqueeze(-1), need_w=need_w, need_x=not need_w)
+        return grads, (None if g_x is None else g_x[..., self.obs_dim:])
 
 
 @torch.no_grad()

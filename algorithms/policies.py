@@ -4,7 +4,9 @@ A policy part owns its actor (and target actor or temperature) and answers three
 learner asks (Tianshou-style hooks):
 
 * ``bootstrap_value(critics, s')`` — V'(s') [M] for the backups (paper: Q'(s', μ'(s'))),
-* ``loss(critics, s)`` — the actor objective and its stats,
+* ``improve(critics, s)`` — one actor step on the objective, returning it and its stats (by hand: the
+  networks' ``run``/``backprop``, no autograd graph; ``tests/test_fastpath.py`` holds it equal to
+  autograd on the textbook loss),
 * ``explore(s, rng)`` / ``act(s)`` — behaviour and evaluation actions in [-1, 1].
 
 The target-action rule (plain / TD3 smoothing) is a field of the deterministic policy.
@@ -19,8 +21,8 @@ import torch
 from torch import nn
 
 from algorithms.config import Config
-from algorithms.fastmlp import mlp_infer
-from algorithms.networks import CriticSet, DeterministicActor, SquashedGaussianActor
+from algorithms.fastmlp import mlp_infer, squashed_gaussian_backward, squashed_gaussian_forward
+from algorithms.networks import LOG_STD_MAX, LOG_STD_MIN, CriticSet, DeterministicActor, SquashedGaussianActor
 from algorithms.optim import FusedAdam
 
 
@@ -38,11 +40,11 @@ class DeterministicPolicy(nn.Module):
         self.cfg = cfg
         self.actor = DeterministicActor(obs_dim, act_dim, cfg.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
-        self._actor_params = self.actor.net.params()  # a plain list: no nn.Module look-ups when acting
+        self._actor_params = self.actor.net._detached  # detached views: no graph, no look-ups when acting
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
 
     def target_action(self, next_obs_MO: torch.Tensor) -> torch.Tensor:
-        a = self.actor_target(next_obs_MO)
+        a = self.actor_target.run(next_obs_MO)[0]
         if self.cfg.target_smoothing:
             a = smoothed(a, self.cfg.target_noise, self.cfg.target_noise_clip)
         return a
@@ -50,12 +52,17 @@ class DeterministicPolicy(nn.Module):
     def bootstrap_value(self, critics: CriticSet, next_obs_MO: torch.Tensor) -> torch.Tensor:
         return critics.bootstrap(next_obs_MO, self.target_action(next_obs_MO))
 
-    def loss(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Deterministic policy gradient (paper Eq. DDPG actor): maximise Q_1(s, μ(s))."""
-        return -critics.first(obs_BO, self.actor(obs_BO)).mean(), {}
+    def improve(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """Deterministic policy gradient (paper Eq. DDPG actor): one step on L = −mean_B Q_1(s, μ(s)).
 
-    def step(self, loss: torch.Tensor) -> None:
-        self.opt.step(torch.autograd.grad(loss, self.opt.params))
+        ∂L/∂θ_μ = ∂μ/∂θ_μ ᵀ ∂Q_1/∂a · (−1/B): the critic is run and back-propagated to its action input
+        only (no critic weight gradient), then the actor is back-propagated with weight gradients.
+        """
+        mu_BA, actor_tape = self.actor.run(obs_BO)
+        q_B, critic_tape = critics.run(obs_BO, mu_BA, member=0)
+        _, g_BA = critics.backprop(critic_tape, torch.full_like(q_B, -1.0 / len(q_B)), need_w=False)
+        self.opt.step(self.actor.backprop(actor_tape, g_BA))
+        return -q_B.mean(), {}
 
     def target_pairs(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """(online, target) parameters the learner's target sync moves: μ_θ → μ_θ⁻."""
@@ -63,7 +70,7 @@ class DeterministicPolicy(nn.Module):
 
     def act(self, obs_BO: torch.Tensor) -> torch.Tensor:
         """μ(s) [B, A] without autograd (detached weight views, see :func:`mlp_infer`)."""
-        return mlp_infer(obs_BO, [p.detach() for p in self._actor_params], "tanh")
+        return mlp_infer(obs_BO, self._actor_params, "tanh")
 
     def explore(self, obs_BO: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
         a = self.act(obs_BO).numpy()
@@ -78,7 +85,7 @@ class EntropyPolicy(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden)
-        self._actor_params = self.actor.net.params()
+        self._actor_params = self.actor.net._detached
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(cfg.alpha))), requires_grad=cfg.autotune_alpha)
         self.alpha_opt = FusedAdam([self.log_alpha], lr=cfg.alpha_lr)
@@ -97,20 +104,33 @@ class EntropyPolicy(nn.Module):
         Tianshou's SAC with estimation_step > 1 does the same). So Q̂(k) of SAC carries less entropy credit as k grows,
         and SAC's backup gaps include that offset besides any overestimation.
         """
-        a, logp = self.actor(next_obs_MO)
+        a, logp, _ = self.sample(self.actor.run(next_obs_MO)[0])
         return critics.bootstrap(next_obs_MO, a) - self.alpha * logp
 
-    def loss(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        a, logp = self.actor(obs_BO)
-        q = critics(obs_BO, a).amin(dim=0)
-        self._logp = logp.detach()
-        return (self.alpha * logp - q).mean(), {"entropy": -self._logp.mean()}
+    def sample(self, out_B2A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+        """a ~ π(·|s), log π(a|s) and the head's saved tensors from the network output (torch's RNG)."""
+        eps = torch.randn(out_B2A.shape[0], self.actor.act_dim)
+        return squashed_gaussian_forward(out_B2A, eps, LOG_STD_MIN, LOG_STD_MAX)
 
-    def step(self, loss: torch.Tensor) -> None:
-        self.opt.step(torch.autograd.grad(loss, self.opt.params))
+    def improve(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """One step on L = mean_B(α log π(a|s) − min_c Q_c(s, a)), a ~ π(·|s) reparameterised, then (if
+        learned) one step of the temperature. By hand: ∂L/∂Q_c = −1/B on the minimising critic of each
+        row, back-propagated through the frozen critics to a, then through the sampling head (with
+        ∂L/∂log π = α/B) and the policy network."""
+        out, actor_tape = self.actor.run(obs_BO)
+        a_BA, logp_B, head = self.sample(out)
+        q_CB, critic_tape = critics.run(obs_BO, a_BA)
+        q_B, which_B = q_CB.min(dim=0)
+        B = len(q_B)
+        g_CB = torch.zeros_like(q_CB).scatter_(0, which_B[None], -1.0 / B)
+        _, g_BA = critics.backprop(critic_tape, g_CB, need_w=False)
+        alpha = self.alpha
+        g_out = squashed_gaussian_backward(head, g_BA, torch.full_like(logp_B, 1.0 / B) * alpha)
+        self.opt.step(self.actor.backprop(actor_tape, g_out))
         if self.cfg.autotune_alpha:
             # temperature loss −mean_B log α · (log π(a|s) + H̄); its gradient in log α, by hand:
-            self.alpha_opt.step([-(self._logp + self.target_entropy).mean()])
+            self.alpha_opt.step([-(logp_B + self.target_entropy).mean()])
+        return (alpha * logp_B - q_B).mean(), {"entropy": -logp_B.mean()}
 
     def target_pairs(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """SAC has no target actor."""
@@ -118,12 +138,12 @@ class EntropyPolicy(nn.Module):
 
     def act(self, obs_BO: torch.Tensor) -> torch.Tensor:
         """tanh(μ(s)) [B, A], without autograd."""
-        out = mlp_infer(obs_BO, [p.detach() for p in self._actor_params])
+        out = mlp_infer(obs_BO, self._actor_params)
         return torch.tanh(out[:, : self.actor.act_dim])
 
     def explore(self, obs_BO: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
         """a ~ π(·|s) (torch's RNG, as in the update), without autograd and without log π."""
-        return self.actor.sample(obs_BO, [p.detach() for p in self._actor_params]).numpy()
+        return self.actor.sample(obs_BO, self._actor_params).numpy()
 
 
 POLICIES = {"deterministic": DeterministicPolicy, "gaussian": EntropyPolicy}

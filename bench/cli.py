@@ -418,7 +418,7 @@ def cmd_perf(args, console: Console) -> int:
     command = (f"bench perf --against sb3 --steps {args.steps} --reps {args.reps} --warmup {args.warmup} "
                f"--cases {args.cases}" + (f" --env {args.env}" if env_id != "HalfCheetahBulletEnv-v0" else ""))
     note = Console(stderr=True) if args.json else console
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
     rows, peak = perf.run_perf(cases, env_id, args.steps, args.reps, args.warmup, log=note.print,
                                grid=grid_steps_per_s)
     wall = time.perf_counter() - t0
@@ -431,7 +431,8 @@ def cmd_perf(args, console: Console) -> int:
     path = os.path.join(args.out, "perf.md")
     with open(path, "w") as f:
         f.write(perf.render_markdown(rows, command=command, env_id=env_id, steps=args.steps, reps=args.reps,
-                                     warmup=args.warmup, peak=peak, wall_s=wall, versions=package_versions()))
+                                     warmup=args.warmup, peak=peak, wall_s=wall, versions=package_versions(),
+                                     loads=(load0, os.getloadavg()[0])))
     note.print(f"written: {path} ({wall:.0f} s)")
     return 0
 

@@ -313,14 +313,14 @@ def test_sac_bootstrap_soft_value_min_of_twins(trans, buf):
 def test_actor_and_critic_steps_touch_only_their_weights(algo_id, buf):
     learner = make_learner(algo_id, seed=5)
     checks = []
-    policy_step, critic_step = learner.policy.step, learner.critic_opt.step
+    policy_step, critic_step = learner.policy.opt.step, learner.critic_opt.step
 
     def grads():
         return [None if p.grad is None else p.grad.clone() for p in learner.critics.parameters()]
 
-    def wrapped_policy_step(loss):
+    def wrapped_policy_step(*args, **kwargs):
         critics, actor, critic_grads = snapshot(learner.critics), snapshot(learner.policy.actor), grads()
-        policy_step(loss)
+        policy_step(*args, **kwargs)
         checks.append(("actor step keeps critics", same(critics, snapshot(learner.critics))))
         checks.append(("actor backward leaves critic grads", all(
             (g0 is None and g1 is None) or (g0 is not None and g1 is not None and torch.equal(g0, g1))
@@ -335,7 +335,7 @@ def test_actor_and_critic_steps_touch_only_their_weights(algo_id, buf):
         checks.append(("critic step keeps targets", same(targets, snapshot(learner.critics.targets))))
         checks.append(("critic step moves critics", all_differ(nets, snapshot(learner.critics.nets))))
 
-    learner.policy.step = wrapped_policy_step
+    learner.policy.opt.step = wrapped_policy_step
     learner.critic_opt.step = wrapped_critic_step
     for _ in range(4):
         learner.update(buf.sample(8, learner.cfg.n, GAMMA))

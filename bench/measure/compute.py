@@ -27,8 +27,10 @@ replaced on the *instance* by a timing wrapper (the class is never touched):
 one mini-batch of B rows, so a batched call on K·B rows (``kstep_backups``) counts K logical forward
 propagations in one network *call*. A forward hook on every top-level network (critics, target critics,
 actor, target actor, ``learner.model`` if any) adds ``rows / B`` logical FPs and one call to
-``(phase, network group)``; when its output takes part in autograd, a hook on the output tensor counts
-one backward propagation through that network when the gradient reaches it. The paper's columns are
+``(phase, network group)`` (the learner's no-autograd ``run`` fires the same hooks). A backward
+propagation is counted when the learner's hand-written ``backprop`` of a network (critics, actor) runs
+— one per network it goes through — or, on the autograd path, when the gradient reaches a hook on a
+network's output tensor. The paper's columns are
 
     FP = logical target-critic forwards in target_computation  (DDPG 1, TD3 2, MDDPG(n) 1, MMDDPG(n) n)
     BP = logical backward passes through the critics in critic_update   (DDPG 1, TD3 2, MMDDPG 1)
@@ -79,13 +81,15 @@ GROUPS = ("critic", "target_critic", "actor", "target_actor", "model")
 class SplitFlopCounter(FlopCounterMode):
     """``FlopCounterMode`` that keeps forward and backward FLOPs apart (``.forward``, ``.backward``).
 
-    An op counts as backward when the autograd engine is executing a graph node while it runs.
+    An op counts as backward when the autograd engine is executing a graph node while it runs, or when
+    ``in_backward()`` says so (the instrument: inside a network's hand-written ``backprop``).
     """
 
-    def __init__(self):
+    def __init__(self, in_backward: Callable[[], bool] = lambda: False):
         super().__init__(display=False)
         self.forward = 0
         self.backward = 0
+        self.in_backward = in_backward
 
     def __enter__(self):
         self.forward = self.backward = 0
@@ -95,7 +99,7 @@ class SplitFlopCounter(FlopCounterMode):
         formula = self.flop_registry.get(func_packet)
         if formula is not None:
             flops = formula(*args, **kwargs, out_val=out)
-            if torch._C._current_autograd_node() is not None:
+            if self.in_backward() or torch._C._current_autograd_node() is not None:
                 self.backward += flops
             else:
                 self.forward += flops
@@ -150,6 +154,7 @@ class ComputeInstrument:
         self._sampled_update = False
         self._critic_sampled = False
         self._counting = False
+        self._in_backprop = False
         self.reset()
 
     # -- state ------------------------------------------------------------------------------------
@@ -212,6 +217,11 @@ class ComputeInstrument:
                 if isinstance(module, torch.nn.Module):
                     self._group_of[id(module)] = group
                     self._handles.append(module.register_forward_hook(self._on_forward))
+        backprops = {"critic": learner.critics.nets, "actor": getattr(learner.policy, "actor", None)}
+        for group, net in backprops.items():
+            if callable(getattr(net, "backprop", None)):
+                net.backprop = self._counted_backprop(net.backprop, group)
+                self._restore.append((net, "backprop"))
         self.reset()
         return self
 
@@ -246,7 +256,7 @@ class ComputeInstrument:
             if phase == "update":
                 self._sampled_update = False
             sample = flop_phase and self._sample(phase)
-            counter = SplitFlopCounter() if sample else nullcontext()
+            counter = SplitFlopCounter(lambda: self._in_backprop) if sample else nullcontext()
             self._counting = self._counting or sample
             t = time.perf_counter_ns()
             try:
@@ -302,6 +312,27 @@ class ComputeInstrument:
                 c[0] += logical
                 c[1] += 1
             out.register_hook(on_grad)
+
+    def _counted_backprop(self, fn: Callable, group: str) -> Callable:
+        """A network's hand-written ``backprop(tape, g, …)`` (no autograd): one backward propagation per
+        network it goes through (``tape.x`` [C, B, in] for C ensemble members, or [B, in]), and its
+        FLOPs count as backward."""
+        def counted(tape, *args, **kwargs):
+            phase = self._phase
+            if phase is not None and phase not in TRAINING_PHASES:
+                x = tape.x
+                members = x.shape[0] if x.dim() == 3 else 1
+                cell = self.props[(phase, group, "bwd")]
+                cell[0] += members * x.shape[-2] / self.trainer.cfg.batch_size
+                cell[1] += members
+            outer, self._in_backprop = self._in_backprop, True
+            try:
+                return fn(tape, *args, **kwargs)
+            finally:
+                self._in_backprop = outer
+
+        counted.__wrapped__ = fn
+        return counted
 
     # -- trainer hooks ------------------------------------------------------------------------------
     def on_eval(self, trainer, row: dict) -> dict:

@@ -255,7 +255,8 @@ def print_table(rows: list[Case], console, peak: float) -> None:
 
 
 def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, reps: int, warmup: int,
-                    peak: float, wall_s: float, versions: dict[str, str]) -> str:
+                    peak: float, wall_s: float, versions: dict[str, str],
+                    loads: tuple[float, float] | None = None) -> str:
     from datetime import datetime, timezone
 
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -285,7 +286,9 @@ def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, 
         "on the local executor, 2 workers ÷ 1 worker. *memory*: bytes of every array of a 1e6-transition "
         "`AntBulletEnv-v0` buffer ÷ 1e6 × (obs + action + reward as float32 + 2 one-byte flags)."), "",
         ("The machine is shared with other work: absolute rates move by ±20 % between invocations; the "
-        "ratios are measured side by side."), ""])
+        "ratios are measured side by side."
+         + ("" if loads is None else f" 1-minute load average of the machine ({os.cpu_count()} cores) when the "
+            f"command started: {loads[0]:.1f}, when it ended: {loads[1]:.1f}.")), ""])
 
 
 if __name__ == "__main__":
