@@ -53,6 +53,17 @@ class Config:
     cross_truncation: bool = False
     """Reproduction only: let k-step windows run through time limits into the next episode,
     as the paper's reference code does (DESIGN §1). Off by default."""
+    # --- model-based expansion (MVE, STEVE; algorithms/model.py, algorithms/expansion.py) ------
+    expansion: str = "none"
+    """Target from imagined rollouts of a learned model: 'none' (replayed backups only), 'mve' (Feinberg
+    et al. 2018) or 'steve' (Buckman et al. 2018, inverse-variance weights over horizons)."""
+    horizon: int = 3
+    """Rollout horizon H of the expansion: candidates T^0..T^H (T^0 is the 1-step target)."""
+    model_members: int = 4
+    """Members M of the model ensemble (each predicts Δs, reward and a termination logit)."""
+    mve_target: str = "mean"
+    """MVE's target: 'mean' of the candidates T^0..T^H (default, as STEVE's mve_mean baseline) or 'last'
+    (the H-step target T^H, MVE's TD-k target at the real state)."""
     # --- networks and optimisation -------------------------------------------------------
     hidden: tuple[int, ...] = (300, 300)
     """Hidden layer sizes of actor and critic MLPs (ReLU)."""
@@ -70,6 +81,16 @@ class Config:
     """Mini-batch size B."""
     buffer_size: int = 1_000_000
     """Replay capacity (transitions)."""
+    model_hidden: tuple[int, ...] = (200, 200)
+    """Hidden layer sizes of the model ensemble's members (ReLU); expansion only."""
+    model_lr: float = 1e-3
+    """Adam step size of the model ensemble."""
+    model_batch_size: int = 100
+    """Transitions per member in one model update (each member draws its own: a bootstrap)."""
+    model_updates_per_step: float = 1.0
+    """Model updates per environment step (in the trainer's update blocks, before the critic updates)."""
+    model_warmup: int = 1_000
+    """Model updates before model-based targets are used; until then the learner's 1-step target."""
     # --- the training loop ---------------------------------------------------------------
     total_steps: int = 1_000_000
     """Environment steps of the run."""
@@ -112,7 +133,8 @@ class Config:
         """Raise :class:`ConfigError` for values no learner accepts; return self."""
         checks = [
             (self.policy in ("deterministic", "gaussian"), "policy must be 'deterministic' or 'gaussian'"),
-            (self.critics in (1, 2), "critics must be 1 or 2"),
+            (self.critics in (1, 2) or (self.expansion == "steve" and self.critics >= 1),
+             "critics must be 1 or 2 (STEVE: any number >= 1, its target-critic ensemble)"),
             (self.n >= 1, "n must be >= 1"),
             (self.mixture in MIXTURES, f"mixture must be one of {', '.join(MIXTURES)}"),
             (not (self.mixture == "avg1" and self.n < 2), "mixture 'avg1' needs n >= 2"),
@@ -136,6 +158,18 @@ class Config:
             (self.q_bound >= 0, "q_bound must be >= 0 (0 = no bound)"),
             (min(self.instrument_every, self.instrument_reservoir, self.instrument_bias_states) >= 0,
              "instrument_* fields must be >= 0"),
+            (self.expansion in EXPANSIONS, f"expansion must be one of {', '.join(EXPANSIONS)}"),
+            (self.expansion == "none" or (self.n == 1 and self.mixture == "fixed"),
+             "model-based expansion replaces the replayed backup: it needs n=1 and mixture=fixed"),
+            (self.expansion == "none" or self.policy == "deterministic",
+             "model-based expansion is built on the deterministic (DDPG) policy"),
+            (self.horizon >= 0 and self.model_members >= 1, "horizon must be >= 0 and model_members >= 1"),
+            (self.mve_target in ("mean", "last"), "mve_target must be 'mean' or 'last'"),
+            (len(self.model_hidden) >= 1 and all(h >= 1 for h in self.model_hidden),
+             "model_hidden must list positive sizes"),
+            (self.model_lr > 0 and self.model_batch_size >= 1 and self.model_updates_per_step >= 0
+             and self.model_warmup >= 0, "model_lr, model_batch_size must be > 0; model_updates_per_step, "
+             "model_warmup >= 0"),
         ]
         for ok, message in checks:
             if not ok:
@@ -176,13 +210,15 @@ class Config:
 
 
 MIXTURES = ("fixed", "avg", "min", "avg1")
+EXPANSIONS = ("none", "mve", "steve")
 
 CONFIG_SCHEMA = 2
 """Version of the config's meaning; part of every run id (:func:`bench.run.grid.run_id_for`). Bump it when
 a field's default or meaning changes, so a new config can never inherit an old finished run's id."""
 
 REMEDY_FIELDS = ("policy", "critics", "n", "mixture", "target_smoothing", "target_noise", "target_noise_clip",
-                 "policy_delay", "alpha", "autotune_alpha", "target_entropy", "cross_truncation")
+                 "policy_delay", "alpha", "autotune_alpha", "target_entropy", "cross_truncation",
+                 "expansion", "horizon", "model_members", "mve_target")
 """The remedy axes (DESIGN §2): an algorithm's name (:func:`algorithms.registry.name_for`) describes all of
 them; every other field is a setting that runs compared in one leaderboard row must share."""
 
@@ -249,4 +285,4 @@ def apply_overrides(cfg: Config, overrides: dict[str, str] | list[str]) -> Confi
     return dataclasses.replace(cfg, **changes).validate()
 
 
-__all__ = ["CONFIG_SCHEMA", "MIXTURES", "OBSERVATION_FIELDS", "REMEDY_FIELDS", "Config", "ConfigError", "apply_overrides", "field_docs"]
+__all__ = ["CONFIG_SCHEMA", "EXPANSIONS", "MIXTURES", "OBSERVATION_FIELDS", "REMEDY_FIELDS", "Config", "ConfigError", "apply_overrides", "field_docs"]

@@ -41,6 +41,8 @@ class UpdateStats:
     actor_loss: float | None = None
     alpha: float | None = None
     entropy: float | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+    """Learner-specific scalars (model-based expansion: ``model_targets``, ``steve_w0``), logged by name."""
 
 
 def to_tensor(x: np.ndarray) -> torch.Tensor:

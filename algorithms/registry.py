@@ -13,8 +13,16 @@ Each preset is the DDPG default plus the fields it changes, so MMDDPG reads as a
 A run is always named by its config (:func:`name_for`): ``--algos ddpg --set n=3 mixture=avg`` runs
 ``mmddpg-3-avg``, and a change that makes no named preset shows in the name.
 
-``mve`` and ``steve`` (model-based expansion) are registered names arriving with their issue;
-:func:`parse` refuses them with a clear message until then.
+Model-based expansion (:mod:`algorithms.expansion`) is DDPG + a learned model + one target rule::
+
+    mve          ddpg  + expansion=mve, horizon=3, model_members=2          (Feinberg et al. 2018)
+    steve        ddpg  + expansion=steve, critics=2, horizon=3, model_members=2   (Buckman et al. 2018)
+    mve-paper    mve / steve with the reference code's sizes: 4 members (STEVE: 4 target critics, so
+    steve-paper  4×4×4 candidates per horizon), hidden 128, model 8 layers of 512, batch 512,
+                 10k model updates before model targets, 4 updates (policy and model) per env step
+
+``mve``/``steve`` are CPU-sized (README, "Model-based expansion"); their ids take remedy changes like
+the others (``steve+horizon=5``).
 """
 
 from __future__ import annotations
@@ -33,18 +41,32 @@ class UnknownAlgorithm(ValueError):
 
 VALID_FORMS = (
     "ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3, sac, ddpg-<n>[-mix], td3-<n>[-mix], "
-    "sac-<n>[-mix], any of these + <remedy field>=<value> (e.g. ddpg+critics=2), or a set (paper, all); "
+    "sac-<n>[-mix], mve, steve, mve-paper, steve-paper, "
+    "any of these + <remedy field>=<value> (e.g. ddpg+critics=2), or a set (paper, all); "
     "n >= 1 (avg1 needs n >= 2)"
 )
-MODEL_BASED = ("mve", "steve")
+MODEL_BASED = ("mve", "steve", "mve-paper", "steve-paper")
+"""Ids of the model-based expansion presets (no n or mixture in the id: they use the 1-step window)."""
+
+_MVE = Config(algo="mve", expansion="mve", horizon=3, model_members=2)
+_STEVE = Config(algo="steve", expansion="steve", critics=2, horizon=3, model_members=2)
+_PAPER_SIZES = dict(hidden=(128, 128), model_members=4, model_hidden=(512,) * 7, batch_size=512,
+                    model_batch_size=512, model_warmup=10_000, updates_per_step=4.0, model_updates_per_step=4.0)
+"""The reference code's sizes (tensorflow/models research/steve, config/core/*.json): policy and Q MLPs
+of 128, a transition net of 8 layers of 512, batch 512, 10k model pre-training updates, 4 updates per frame."""
 
 BASES: dict[str, Config] = {
     "ddpg": Config(algo="ddpg"),
     "td3": Config(algo="td3", critics=2, target_smoothing=True, policy_delay=2),
     "sac": Config(algo="sac", policy="gaussian", critics=2, actor_lr=3e-4, critic_lr=3e-4),
+    "mve": _MVE,
+    "steve": _STEVE,
+    "mve-paper": dataclasses.replace(_MVE, algo="mve-paper", **_PAPER_SIZES),
+    "steve-paper": dataclasses.replace(_STEVE, algo="steve-paper", critics=4, **_PAPER_SIZES),
 }
 
-FAMILY_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC"}
+FAMILY_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "mve": "MVE", "steve": "STEVE",
+                "mve-paper": "MVE", "steve-paper": "STEVE"}
 
 SETS: dict[str, tuple[str, ...]] = {
     "paper": ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve"),
@@ -77,6 +99,9 @@ class AlgoSpec:
 
     @property
     def backup_text(self) -> str:
+        if self.base in MODEL_BASED:
+            cfg = self.config()
+            return f"model expansion H={cfg.horizon}"
         if self.mixture == "fixed":
             return "1-step" if self.n == 1 else f"{self.n}-step"
         return f"{self.mixture} of k={'2' if self.mixture == 'avg1' else '1'}..{self.n}"
@@ -87,6 +112,15 @@ class AlgoSpec:
             plain = dataclasses.replace(self, extra=())
             changes = ", ".join(f"{k}={_text(v)}" for k, v in self.extra)
             return f"{plain.describe()}; changed: {changes}"
+        if self.base in MODEL_BASED:
+            cfg = self.config()
+            if cfg.expansion == "mve":
+                rule = "mean of T^0..T^H" if cfg.mve_target == "mean" else "H-step target T^H"
+                text = f"MVE: {rule} from imagined rollouts, {cfg.model_members} models (Feinberg et al. 2018)"
+            else:
+                text = (f"STEVE: inverse-variance mix of T^0..T^H over {cfg.model_members}x{cfg.model_members}"
+                        f"x{cfg.critics} models x critics (Buckman et al. 2018)")
+            return text + (", reference sizes" if self.base.endswith("-paper") else "")
         if self.base == "ddpg":
             if self.n == 1 and self.mixture == "fixed":
                 return "DDPG: 1-step target, one critic (Lillicrap et al. 2016)"
@@ -109,12 +143,13 @@ def parse(algo_id: str) -> AlgoSpec:
     """
     text, *changes = algo_id.strip().lower().split("+")
     text = text.strip()
-    if text in MODEL_BASED:
-        raise UnknownAlgorithm(f"algorithm {algo_id!r} (model-based expansion) is not implemented yet")
     m = _ID.match(text)
-    if not m:
+    if text in MODEL_BASED:
+        base, n_text, mix = text, None, None
+    elif not m:
         raise UnknownAlgorithm(f"unknown algorithm {algo_id!r}; valid forms: {VALID_FORMS}")
-    base, n_text, mix = m["base"], m["n"], m["mix"]
+    else:
+        base, n_text, mix = m["base"], m["n"], m["mix"]
     if base in ("mddpg", "mmddpg"):
         if n_text is None or (base == "mmddpg") != (mix is not None):
             raise UnknownAlgorithm(f"malformed algorithm {algo_id!r}; valid forms: {VALID_FORMS}")
@@ -164,6 +199,10 @@ def _relevant(cfg: Config) -> set[str]:
     """The remedy fields that change what ``cfg`` learns: entropy fields only for the Gaussian policy,
     smoothing noise only with target smoothing (an ``alpha`` on DDPG is not a different algorithm)."""
     fields = set(REMEDY_FIELDS)
+    if cfg.expansion == "none":
+        fields -= {"horizon", "model_members", "mve_target"}
+    elif cfg.expansion != "mve":
+        fields -= {"mve_target"}
     if cfg.policy != "gaussian":
         fields -= {"alpha", "autotune_alpha", "target_entropy"}
     if not cfg.target_smoothing:
@@ -180,13 +219,22 @@ def _changed(cfg: Config, base: str) -> tuple[tuple[str, object], ...]:
 
 def _closest_base(cfg: Config) -> str:
     """The preset whose remedy fields differ least from ``cfg``; ties go to the preset whose other fields
-    (e.g. SAC's step sizes) ``cfg`` shares, then to the order ddpg, td3, sac."""
+    (e.g. SAC's step sizes) ``cfg`` shares, then to the order ddpg, td3, sac. Only presets with ``cfg``'s
+    expansion take part (a model-based config is named after mve or steve)."""
     def other_diffs(b: str) -> int:
         preset = BASES[b]
         return sum(getattr(cfg, f.name) != getattr(preset, f.name) for f in dataclasses.fields(Config)
                    if f.name not in REMEDY_FIELDS and f.name != "algo")
 
-    return min(BASES, key=lambda b: (len(_changed(cfg, b)), other_diffs(b), list(BASES).index(b)))
+    def candidate(b: str) -> bool:
+        """Only presets of the config's expansion; a -paper preset only for configs with its reference sizes."""
+        if BASES[b].expansion != cfg.expansion:
+            return False
+        return not b.endswith("-paper") or all(getattr(cfg, k) == v for k, v in _PAPER_SIZES.items()
+                                               if k not in REMEDY_FIELDS)
+
+    return min(filter(candidate, BASES),
+               key=lambda b: (len(_changed(cfg, b)), other_diffs(b), list(BASES).index(b)))
 
 
 def name_for(cfg: Config) -> str:
@@ -207,6 +255,8 @@ def name_for(cfg: Config) -> str:
 def canonical_id(base: str, n: int, mixture: str) -> str:
     """One spelling per algorithm (``ddpg-5`` -> ``mddpg-5``, ``mmddpg-08-avg`` -> ``mmddpg-8-avg``),
     so equal configs get equal run ids."""
+    if base in MODEL_BASED:
+        return base
     if base == "ddpg":
         if mixture != "fixed":
             return f"mmddpg-{n}-{mixture}"
@@ -216,19 +266,13 @@ def canonical_id(base: str, n: int, mixture: str) -> str:
     return base if n == 1 else f"{base}-{n}"
 
 
-def expand(names: str | list[str], *, skip_unavailable: bool = False) -> list[AlgoSpec]:
-    """Expand a comma-separated list of ids and sets into specs (deduplicated, in order).
-
-    With ``skip_unavailable``, set members not implemented yet (mve, steve) are left out
-    instead of raising; explicitly named ids always raise.
-    """
+def expand(names: str | list[str]) -> list[AlgoSpec]:
+    """Expand a comma-separated list of ids and sets into specs (deduplicated, in order)."""
     items = names.split(",") if isinstance(names, str) else list(names)
     out: dict[str, AlgoSpec] = {}
     for item in (i.strip().lower() for i in items if i.strip()):
         members = SETS.get(item, (item,))
         for member in members:
-            if item in SETS and skip_unavailable and member in MODEL_BASED:
-                continue
             spec = parse(member)
             out.setdefault(spec.id, spec)
     if not out:
@@ -240,12 +284,9 @@ def listing() -> list[dict]:
     """Rows for ``bench list algos``: the named presets and sets."""
     rows = []
     for algo_id in ("ddpg", "mddpg-3", "mddpg-5", "mmddpg-8-avg", "mmddpg-8-min", "mmddpg-8-avg1",
-                    "td3", "td3-5", "td3-8-avg", "sac", "sac-8-avg"):
+                    "td3", "td3-5", "td3-8-avg", "sac", "sac-8-avg", *MODEL_BASED):
         spec = parse(algo_id)
         cfg = spec.config()
         rows.append({"id": spec.id, "family": spec.family, "critics": cfg.critics,
                      "backup": spec.backup_text, "description": spec.describe()})
-    for algo_id in MODEL_BASED:
-        rows.append({"id": algo_id, "family": "model-based", "critics": "-", "backup": "model expansion",
-                     "description": "model-based value expansion: not implemented yet (P3 issue)"})
     return rows

@@ -14,6 +14,9 @@ every transition and update and may add columns to the row:
 ``hook.on_update(trainer, stats)``, ``hook.on_eval(trainer, row) -> dict | None``, and
 ``hook.on_diagnose(trainer, batch, q_hat_BK)`` with the diagnostic batch and its per-sample
 backups [B, diag_n]. Missing hook methods are skipped.
+
+A model-based learner (``cfg.expansion``, :func:`make_learner`) has a ``train_model(buffer, steps)``;
+each update block calls it once before the critic updates and logs what it returns.
 """
 
 from __future__ import annotations
@@ -90,12 +93,24 @@ class Aggregator:
             self.add(name, getattr(s, name))
         for k, v in s.backups.items():
             self.add(f"backup_{k}", v)
+        for name, v in s.extra.items():
+            self.add(name, v)
 
     def means(self) -> dict[str, float]:
         out = {k: self.sums[k] / self.counts[k] for k in self.sums}
         self.sums.clear()
         self.counts.clear()
         return out
+
+
+def make_learner(cfg: Config, obs_dim: int, act_dim: int) -> ActorCritic:
+    """The learner of ``cfg``: :class:`ActorCritic`, with a model and the expansion target when
+    ``cfg.expansion`` is 'mve' or 'steve' (:class:`algorithms.expansion.ModelBasedActorCritic`)."""
+    if cfg.expansion != "none":
+        from algorithms.expansion import ModelBasedActorCritic
+
+        return ModelBasedActorCritic(cfg, obs_dim, act_dim)
+    return ActorCritic(cfg, obs_dim, act_dim)
 
 
 class Trainer:
@@ -115,7 +130,7 @@ class Trainer:
         self.scaler = ActionScaler(space.low, space.high)
         obs_dim = int(np.prod(self.env.observation_space.shape))
         act_dim = int(np.prod(space.shape))
-        self.learner = ActorCritic(cfg, obs_dim, act_dim)
+        self.learner = make_learner(cfg, obs_dim, act_dim)
         # Independent streams for sampling, acting and diagnostics (diagnostics never perturb learning).
         buffer_seed, act_seed, diag_seed = np.random.SeedSequence(cfg.seed).spawn(3)
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.total_steps), obs_dim, act_dim, seed=buffer_seed,
@@ -195,6 +210,9 @@ class Trainer:
         row slices): the same uniform draws, one vectorised window computation instead of ``count``."""
         cfg = self.cfg
         B = cfg.batch_size
+        if hasattr(self.learner, "train_model"):  # model-based expansion: the model's share of the block first
+            for name, v in self.learner.train_model(self.buffer, cfg.update_every).items():
+                self.agg.add(name, v)
         block = self.buffer.sample(count * B, cfg.n, cfg.gamma)
         for i in range(count):
             stats = self.learner.update(block_rows(block, i * B, (i + 1) * B))

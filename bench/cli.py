@@ -244,11 +244,7 @@ def plan_run(args) -> tuple[list, str]:
     if not envs:
         raise BadInput(f"--envs {args.envs!r} names no env (e.g. --envs HopperBulletEnv-v0,Pendulum-v1)")
     envs = [suites.resolve_env_id(e) for e in dict.fromkeys(envs)]
-    specs = registry.expand(args.algos, skip_unavailable=True)
-    asked = {m for item in args.algos.lower().split(",") for m in registry.SETS.get(item.strip(), ())}
-    skipped = sorted(asked & set(registry.MODEL_BASED))
-    if skipped:
-        print(f"note: skipping {', '.join(skipped)} (model-based expansion, not implemented yet)", file=sys.stderr)
+    specs = registry.expand(args.algos)
     overrides = list(args.set)
     if args.steps:
         overrides.append(f"total_steps={args.steps}")

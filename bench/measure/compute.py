@@ -20,8 +20,9 @@ replaced on the *instance* by a timing wrapper (the class is never touched):
     evaluation          trainer.evaluate
     loop_env_step       trainer.env_step (action + env.step + buffer insert + step hooks)
     loop_updates        trainer.update_block (sampling + updates + diagnostics + update hooks)
-    model_training      learner.train_model   (model-based learners, if the method exists)
-    imagined_rollout    learner.imagine       (model-based learners, if the method exists)
+    model_training      learner.train_model   (model-based learners, if the method exists; once per update block)
+    imagined_rollout    learner.imagine       (model-based learners, if the method exists; inside ``update``,
+                                               before ``target_computation``, which then evaluates Q′ only)
 
 **Propagations** in the paper's sense (Table II): one *logical* propagation is one network evaluated on
 one mini-batch of B rows, so a batched call on K·B rows (``kstep_backups``) counts K logical forward
@@ -290,7 +291,8 @@ class ComputeInstrument:
         group = self._group_of[id(module)]
         batch = self.trainer.cfg.batch_size
         x = args[0] if args else None
-        rows = x.shape[0] if isinstance(x, torch.Tensor) and x.dim() > 1 else 1
+        # rows of one member: x [B, in], or x [M, B, in] for the model ensemble (one call = M members on B rows)
+        rows = (x.shape[-2] if x.dim() > 2 else x.shape[0]) if isinstance(x, torch.Tensor) and x.dim() > 1 else 1
         logical = rows / batch
         cell = self.props[(phase, group, "fwd")]
         cell[0] += logical

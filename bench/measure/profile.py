@@ -105,7 +105,7 @@ def all_calls_per_update(t: dict[str, float]) -> float:
 def plan(algos: str, env: str) -> tuple[list, list[str], str]:
     """Validate ``--algos`` and ``--env`` before anything runs.
 
-    Returns (specs to profile, ids skipped as not implemented, resolved env id). Unknown ids raise
+    Returns (specs to profile, ids skipped (none since every registry id is implemented), resolved env id). Unknown ids raise
     :class:`~algorithms.registry.UnknownAlgorithm`, unknown envs :class:`suites.UnknownEnv`.
     """
     import suites
@@ -114,14 +114,10 @@ def plan(algos: str, env: str) -> tuple[list, list[str], str]:
     specs, skipped = {}, []
     for item in (i.strip().lower() for i in algos.split(",") if i.strip()):
         for member in registry.SETS.get(item, (item,)):
-            if member in registry.MODEL_BASED:
-                if member not in skipped:
-                    skipped.append(member)
-                continue
             spec = registry.parse(member)
             specs.setdefault(spec.id, spec)
     if not specs:
-        what = f"{', '.join(skipped)} not implemented yet" if skipped else f"valid forms: {registry.VALID_FORMS}"
+        what = f"valid forms: {registry.VALID_FORMS}"
         raise registry.UnknownAlgorithm(f"nothing to profile ({what})")
     return list(specs.values()), skipped, suites.resolve_env_id(env)
 
@@ -220,9 +216,10 @@ def cpu_model() -> str:
 
 
 def training_step_ms(t: dict[str, float]) -> float:
-    """ms of one env step with its update: env step + action selection + window sampling + update."""
+    """ms of one env step with its update: env step + action selection + window sampling + update (which
+    contains the imagined rollout) + model training (once per env step in a profile run)."""
     return sum(t.get(f"ms_{p}", 0.0) for p in ("env_step", "action_selection", "window_sampling", "update",
-                                                "model_training", "imagined_rollout"))
+                                                "model_training"))
 
 
 TABLE2_HEAD = ["algo", "FP", "BP", "Total", "paper FP", "paper BP", "paper Total", "FP calls", "BP calls"]
