@@ -167,9 +167,9 @@ class Config:
             (self.mve_target in ("mean", "last"), "mve_target must be 'mean' or 'last'"),
             (len(self.model_hidden) >= 1 and all(h >= 1 for h in self.model_hidden),
              "model_hidden must list positive sizes"),
-            (self.model_lr > 0 and self.model_batch_size >= 1 and self.model_updates_per_step >= 0
-             and self.model_warmup >= 0, "model_lr, model_batch_size must be > 0; model_updates_per_step, "
-             "model_warmup >= 0"),
+            (self.model_lr > 0 and self.model_batch_size >= 1, "model_lr and model_batch_size must be > 0"),
+            (min(self.model_updates_per_step, self.model_warmup) >= 0,
+             "model_updates_per_step and model_warmup must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:

@@ -50,8 +50,9 @@ MODEL_BASED = ("mve", "steve", "mve-paper", "steve-paper")
 
 _MVE = Config(algo="mve", expansion="mve", horizon=3, model_members=2)
 _STEVE = Config(algo="steve", expansion="steve", critics=2, horizon=3, model_members=2)
-_PAPER_SIZES = dict(hidden=(128, 128), model_members=4, model_hidden=(512,) * 7, batch_size=512,
-                    model_batch_size=512, model_warmup=10_000, updates_per_step=4.0, model_updates_per_step=4.0)
+_PAPER_SIZES = {"hidden": (128, 128), "model_members": 4, "model_hidden": (512,) * 7, "batch_size": 512,
+                "model_batch_size": 512, "model_warmup": 10_000, "updates_per_step": 4.0,
+                "model_updates_per_step": 4.0}
 """The reference code's sizes (tensorflow/models research/steve, config/core/*.json): policy and Q MLPs
 of 128, a transition net of 8 layers of 512, batch 512, 10k model pre-training updates, 4 updates per frame."""
 

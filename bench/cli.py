@@ -94,7 +94,7 @@ def build_parser() -> Parser:
     pf.add_argument("--reps", type=positive_int("--reps"), default=2, help="interleaved repetitions (median)")
     pf.add_argument("--warmup", type=positive_int("--warmup"), default=1000, help="random steps before timing")
     pf.add_argument("--cases", default="all", help="comma-separated: ddpg, td3, sac, mddpg-8, mmddpg-8-avg, "
-                                                   "limit, grid, memory, or all")
+                                                   "mve, steve (cost vs overbench ddpg), limit, grid, memory, or all")
     pf.add_argument("--env", default="HalfCheetahBulletEnv-v0", help="gymnasium id (default HalfCheetahBulletEnv-v0)")
     pf.add_argument("--out", default="results", help="where perf.md goes (default results/)")
     pf.add_argument("--json", action="store_true", help="one JSON object per case on stdout")

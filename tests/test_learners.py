@@ -402,7 +402,7 @@ def test_action_scaler_keeps_the_env_shape_and_rejects_unbounded_spaces():
 
 SMOKE = ["total_steps=300", "start_steps=100", "update_after=100", "update_every=50", "eval_every=300",
          "eval_episodes=1", "batch_size=32", "hidden=64,64", "diag_every=50"]
-SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing() if r["id"] not in MODEL_BASED]
+SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing() if r["id"] not in MODEL_BASED]  # those: test_expansion.py
                                + ["mddpg-3", "td3-5", "sac-8-avg"]))
 
 

@@ -5,7 +5,16 @@ import dataclasses
 import pytest
 
 from algorithms.config import Config, ConfigError, apply_overrides
-from algorithms.registry import SETS, VALID_FORMS, AlgoSpec, UnknownAlgorithm, expand, listing, parse
+from algorithms.registry import (
+    SETS,
+    VALID_FORMS,
+    AlgoSpec,
+    UnknownAlgorithm,
+    expand,
+    listing,
+    name_for,
+    parse,
+)
 
 # id -> the preset fields it must set (critics, n, mixture, target_smoothing, policy_delay, policy)
 DDPG = {"critics": 1, "target_smoothing": False, "policy_delay": 1, "policy": "deterministic"}
@@ -86,32 +95,44 @@ def test_malformed_ids_raise_one_line(bad):
         assert form in message
 
 
-@pytest.mark.parametrize("name", ["mve", "steve", "MVE"])
-def test_model_based_named_explicitly_raise(name):
-    with pytest.raises(UnknownAlgorithm) as exc:
-        parse(name)
-    assert "\n" not in str(exc.value)
-    with pytest.raises(UnknownAlgorithm):
-        expand(name, skip_unavailable=True)
-    with pytest.raises(UnknownAlgorithm):
-        expand(["ddpg", name], skip_unavailable=True)
+@pytest.mark.parametrize("name", ["mve", "steve", "MVE", "mve-paper", "steve-paper"])
+def test_model_based_ids_parse_and_name_back(name):
+    spec = parse(name)
+    cfg = spec.config()
+    assert spec.id == name.lower() and name_for(cfg) == spec.id
+    assert cfg.expansion == spec.id.split("-")[0] and cfg.n == 1 and cfg.mixture == "fixed"
+    assert [s.id for s in expand(["ddpg", name])] == ["ddpg", spec.id]
+    # settings that bench run changes keep the name; a remedy change shows in it
+    assert name_for(apply_overrides(cfg, ["total_steps=3000", "eval_every=1000", "seed=3"])) == spec.id
+    assert name_for(apply_overrides(cfg, ["horizon=5"])) == f"{spec.id}+horizon=5"
+
+
+def test_model_based_presets():
+    mve, steve, paper = parse("mve").config(), parse("steve").config(), parse("steve-paper").config()
+    assert (mve.critics, mve.horizon, mve.model_members, mve.mve_target) == (1, 3, 2, "mean")
+    assert (steve.critics, steve.horizon, steve.model_members) == (2, 3, 2)
+    assert (paper.critics, paper.model_members, paper.hidden, paper.model_hidden, paper.batch_size,
+            paper.model_warmup, paper.updates_per_step, paper.model_updates_per_step) == (
+        4, 4, (128, 128), (512,) * 7, 512, 10_000, 4.0, 4.0)
+    # the -paper names need the reference sizes; an expansion config is never named after ddpg and back
+    assert name_for(apply_overrides(mve, ["model_members=4"])) == "mve+model_members=4"
+    assert parse("ddpg+expansion=mve+model_members=2").id == "mve"
+    assert name_for(apply_overrides(parse("ddpg").config(), ["critics=2"])) == "ddpg+critics=2"
+    assert parse("steve+critics=4").id == "steve+critics=4"
 
 
 def test_sets():
     assert SETS["paper"] == ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve")
-    all_ids = [s.id for s in expand("all", skip_unavailable=True)]
-    assert all_ids == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mddpg-3", "mddpg-5", "mmddpg-8-min",
+    all_ids = [s.id for s in expand("all")]
+    assert all_ids == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve", "mddpg-3", "mddpg-5", "mmddpg-8-min",
                        "mmddpg-8-avg1"]
-    assert [s.id for s in expand("paper", skip_unavailable=True)] == ["mmddpg-8-avg", "ddpg", "td3", "sac"]
-    with pytest.raises(UnknownAlgorithm):
-        expand("all")  # without skip_unavailable the model-based members raise
+    assert [s.id for s in expand("paper")] == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve"]
 
 
 def test_expand_lists_dedup_and_case():
     specs = expand("DDPG, td3,ddpg,mmddpg-8-AVG")
     assert [s.id for s in specs] == ["ddpg", "td3", "mmddpg-8-avg"]
-    assert [s.id for s in expand(["sac", "paper"], skip_unavailable=True)] == [
-        "sac", "mmddpg-8-avg", "ddpg", "td3"]
+    assert [s.id for s in expand(["sac", "paper"])] == ["sac", "mmddpg-8-avg", "ddpg", "td3", "mve", "steve"]
     with pytest.raises(UnknownAlgorithm):
         expand(" , ")
 
@@ -119,10 +140,9 @@ def test_expand_lists_dedup_and_case():
 def test_listing_rows_parse():
     rows = listing()
     ids = [r["id"] for r in rows]
-    assert {"ddpg", "mddpg-3", "mmddpg-8-avg", "td3", "sac", "mve", "steve"} <= set(ids)
+    assert {"ddpg", "mddpg-3", "mmddpg-8-avg", "td3", "sac", "mve", "steve", "mve-paper", "steve-paper"} <= set(ids)
     for row in rows:
-        if row["family"] != "model-based":
-            assert parse(row["id"]).config().critics == row["critics"]
+        assert parse(row["id"]).config().critics == row["critics"]
 
 
 # ---------------------------------------------------------------- typed overrides

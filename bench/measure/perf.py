@@ -6,7 +6,7 @@ limit measurements are :func:`child` here. Jobs are interleaved — repetition r
 before repetition r + 1 — and each case reports the median over repetitions, so a neighbour that
 loads the machine for a while slows both sides of a ratio alike.
 
-Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory: ≤ target)::
+Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory and cost: ≤ target)::
 
     <algo> / <algo>@update_every=1   env steps/s after the random start phase, vs SB3 (target 2.0;
                                      mmddpg-8-avg 1.2; mddpg-8 and mmddpg-8-avg vs SB3 DDPG n_steps=8)
@@ -17,6 +17,7 @@ Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory: 
                                      on the same runs (target 1.7)
     memory                           bytes of a 1e6-transition AntBulletEnv-v0 buffer ÷ the bytes of
                                      each obs, action, reward and flag once (target ≤ 1.1)
+    mve cost / steve cost            time per training env step ÷ overbench ddpg's (targets ≤ 3, ≤ 4)
 """
 
 from __future__ import annotations
@@ -33,8 +34,11 @@ THROUGHPUT = {  # overbench id -> (SB3 algo, SB3 n_steps, target)
     "ddpg": ("ddpg", 1, 2.0), "td3": ("td3", 1, 2.0), "sac": ("sac", 1, 2.0),
     "mddpg-8": ("ddpg", 8, 2.0), "mmddpg-8-avg": ("ddpg", 8, 1.2),
 }
+COST = {"mve": 3.0, "steve": 4.0}
+"""Model-based expansion (issue 11): time per training env step ÷ overbench ddpg's, measured side by side
+(env steps/s of ddpg ÷ of the case; met = ratio ≤ target). Model targets are on from the first update."""
 GROUPS = ("limit", "grid", "memory")
-ALL_CASES = (*THROUGHPUT, *GROUPS)
+ALL_CASES = (*THROUGHPUT, *COST, *GROUPS)
 DEFAULT_ENV = "HalfCheetahBulletEnv-v0"
 
 
@@ -50,6 +54,8 @@ def ours_steps_per_s(algo: str, env_id: str, steps: int, warmup: int, update_eve
 
     torch.set_num_threads(1)
     cfg = parse(algo).config()
+    if cfg.expansion != "none":  # the steady state's cost: model targets (and their rollouts) from the start
+        cfg = dataclasses.replace(cfg, model_warmup=0)
     cfg = dataclasses.replace(cfg, total_steps=warmup + steps + 1, start_steps=warmup, update_after=warmup,
                               update_every=update_every or cfg.update_every, eval_every=10**9,
                               eval_episodes=1, seed=seed).validate()
@@ -186,6 +192,10 @@ def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
         for ue in (None, 1):
             jobs[f"{algo}@{ue}"] = ("bench.measure.perf", {"kind": "ours", "algo": algo, "env_id": env_id,
                                                            "steps": steps, "warmup": warmup, "update_every": ue})
+    for algo in (c for c in cases if c in COST):
+        for name in ("ddpg", algo):
+            jobs.setdefault(f"{name}@None", ("bench.measure.perf", {
+                "kind": "ours", "algo": name, "env_id": env_id, "steps": steps, "warmup": warmup, "update_every": None}))
     if "limit" in cases:
         for algo in ("ddpg", "td3"):
             jobs[f"limit {algo}"] = ("bench.measure.perf", {"kind": "limit", "algo": algo, "env_id": env_id,
@@ -214,6 +224,9 @@ def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
         for ue, suffix in ((None, ""), (1, "@update_every=1")):
             ours = med(f"{algo}@{ue}", "steps_per_s")
             rows.append(Case(algo + suffix, ours, label, base, ours / base, target))
+    for algo in (c for c in cases if c in COST):
+        ours, ddpg = med(f"{algo}@None", "steps_per_s"), med("ddpg@None", "steps_per_s")
+        rows.append(Case(f"{algo} cost", ours, "overbench DDPG", ddpg, ddpg / ours, COST[algo], lower_is_better=True))
     if "limit" in cases:
         for algo in ("ddpg", "td3"):
             ups = med(f"limit {algo}", "updates_per_s")
@@ -283,7 +296,10 @@ def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, 
         "observation, ratio = calls/s ÷ 20 000/s (≥ 1 means ≤ 0.05 ms). *grid*: 4 DDPG runs "
         f"({warmup} random + {max(steps // 4, 50)} update steps and one evaluation episode each, a process per run) "
         "on the local executor, 2 workers ÷ 1 worker. *memory*: bytes of every array of a 1e6-transition "
-        "`AntBulletEnv-v0` buffer ÷ 1e6 × (obs + action + reward as float32 + 2 one-byte flags)."), "",
+        "`AntBulletEnv-v0` buffer ÷ 1e6 × (obs + action + reward as float32 + 2 one-byte flags). "
+        "*mve/steve cost*: time per training env step (acting, model training, imagined rollouts, critic and "
+        "actor updates) ÷ overbench DDPG's, both at the presets' defaults with model targets from the first "
+        "update (ratio ≤ target is met)."), "",
         ("The machine is shared with other work: absolute rates move by ±20 % between invocations; the "
         "ratios are measured side by side."), ""])
 

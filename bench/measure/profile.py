@@ -145,11 +145,13 @@ def matmul_peak(size: int = 1024, repeats: int = 10) -> float:
 
 
 def profile_config(spec, updates: int, warmup: int, seed: int = 0):
-    """The preset's config for a profile run: ``warmup`` random steps, then one update per env step."""
+    """The preset's config for a profile run: ``warmup`` random steps, then one update per env step
+    (model-based expansion: one model update per env step too, and model targets from the first update,
+    so the run measures the steady state's cost rather than the 1-step targets of the warm-up)."""
     return dataclasses.replace(
         spec.config(), total_steps=warmup + updates, start_steps=warmup, update_after=warmup + 1,
         update_every=1, updates_per_step=1.0, eval_every=warmup + updates, eval_episodes=1,
-        diag_every=0, seed=seed).validate()
+        diag_every=0, seed=seed, model_warmup=0, model_updates_per_step=1.0).validate()
 
 
 def profile_algo(spec, env_id: str, updates: int, warmup: int, seed: int = 0,
