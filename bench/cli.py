@@ -94,7 +94,7 @@ def build_parser() -> Parser:
     pf.add_argument("--reps", type=positive_int("--reps"), default=2, help="interleaved repetitions (median)")
     pf.add_argument("--warmup", type=positive_int("--warmup"), default=1000, help="random steps before timing")
     pf.add_argument("--cases", default="all", help="comma-separated: ddpg, td3, sac, mddpg-8, mmddpg-8-avg, "
-                                                   "limit, grid, memory, or all")
+                                                   "mve, steve (cost vs overbench ddpg), limit, grid, memory, or all")
     pf.add_argument("--env", default="HalfCheetahBulletEnv-v0", help="gymnasium id (default HalfCheetahBulletEnv-v0)")
     pf.add_argument("--out", default="results", help="where perf.md goes (default results/)")
     pf.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
@@ -244,11 +244,7 @@ def plan_run(args) -> tuple[list, str]:
     if not envs:
         raise BadInput(f"--envs {args.envs!r} names no env (e.g. --envs HopperBulletEnv-v0,Pendulum-v1)")
     envs = [suites.resolve_env_id(e) for e in dict.fromkeys(envs)]
-    specs = registry.expand(args.algos, skip_unavailable=True)
-    asked = {m for item in args.algos.lower().split(",") for m in registry.SETS.get(item.strip(), ())}
-    skipped = sorted(asked & set(registry.MODEL_BASED))
-    if skipped:
-        print(f"note: skipping {', '.join(skipped)} (model-based expansion, not implemented yet)", file=sys.stderr)
+    specs = registry.expand(args.algos)
     overrides = list(args.set)
     if args.steps:
         overrides.append(f"total_steps={args.steps}")

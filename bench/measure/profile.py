@@ -105,7 +105,7 @@ def all_calls_per_update(t: dict[str, float]) -> float:
 def plan(algos: str, env: str) -> tuple[list, list[str], str]:
     """Validate ``--algos`` and ``--env`` before anything runs.
 
-    Returns (specs to profile, ids skipped as not implemented, resolved env id). Unknown ids raise
+    Returns (specs to profile, ids skipped (none since every registry id is implemented), resolved env id). Unknown ids raise
     :class:`~algorithms.registry.UnknownAlgorithm`, unknown envs :class:`suites.UnknownEnv`.
     """
     import suites
@@ -114,14 +114,10 @@ def plan(algos: str, env: str) -> tuple[list, list[str], str]:
     specs, skipped = {}, []
     for item in (i.strip().lower() for i in algos.split(",") if i.strip()):
         for member in registry.SETS.get(item, (item,)):
-            if member in registry.MODEL_BASED:
-                if member not in skipped:
-                    skipped.append(member)
-                continue
             spec = registry.parse(member)
             specs.setdefault(spec.id, spec)
     if not specs:
-        what = f"{', '.join(skipped)} not implemented yet" if skipped else f"valid forms: {registry.VALID_FORMS}"
+        what = f"valid forms: {registry.VALID_FORMS}"
         raise registry.UnknownAlgorithm(f"nothing to profile ({what})")
     return list(specs.values()), skipped, suites.resolve_env_id(env)
 
@@ -149,11 +145,13 @@ def matmul_peak(size: int = 1024, repeats: int = 10) -> float:
 
 
 def profile_config(spec, updates: int, warmup: int, seed: int = 0):
-    """The preset's config for a profile run: ``warmup`` random steps, then one update per env step."""
+    """The preset's config for a profile run: ``warmup`` random steps, then one update per env step
+    (model-based expansion: one model update per env step too, and model targets from the first update,
+    so the run measures the steady state's cost rather than the 1-step targets of the warm-up)."""
     return dataclasses.replace(
         spec.config(), total_steps=warmup + updates, start_steps=warmup, update_after=warmup + 1,
         update_every=1, updates_per_step=1.0, eval_every=warmup + updates, eval_episodes=1,
-        diag_every=0, seed=seed).validate()
+        diag_every=0, seed=seed, model_warmup=0, model_updates_per_step=1.0).validate()
 
 
 def profile_algo(spec, env_id: str, updates: int, warmup: int, seed: int = 0,
@@ -220,9 +218,10 @@ def cpu_model() -> str:
 
 
 def training_step_ms(t: dict[str, float]) -> float:
-    """ms of one env step with its update: env step + action selection + window sampling + update."""
+    """ms of one env step with its update: env step + action selection + window sampling + update (which
+    contains the imagined rollout) + model training (once per env step in a profile run)."""
     return sum(t.get(f"ms_{p}", 0.0) for p in ("env_step", "action_selection", "window_sampling", "update",
-                                                "model_training", "imagined_rollout"))
+                                                "model_training"))
 
 
 TABLE2_HEAD = ["algo", "FP", "BP", "Total", "paper FP", "paper BP", "paper Total", "FP calls", "BP calls"]
