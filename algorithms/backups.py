@@ -12,6 +12,11 @@ and a :class:`BackupRule` picks which k it needs and how to combine them (paper 
     avg    Q̂ = 1/n Σ_{k=1..n} Q̂^(k)          (MMDDPG(n-avg))
     min    Q̂ = min_{k=1..n} Q̂^(k)            (MMDDPG(n-min))
     avg1   Q̂ = 1/(n-1) Σ_{k=2..n} Q̂^(k)      (MMDDPG(n-avg-1))
+
+Distributional bootstraps (TQC) give V'(s) as J sorted atoms [M, J] instead of a value [M]; then every
+Q̂^(k) is J atoms (the same line, per atom: a non-negative discount keeps them sorted) and the mixture
+is taken atom by atom, i.e. over quantile functions (``avg``: the quantile average, the 1-D Wasserstein
+barycenter; its mean is the mean of the Q̂^(k) means, as for scalar backups).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from dataclasses import dataclass
 import torch
 
 ValueFn = Callable[[torch.Tensor], torch.Tensor]
-"""V'(s): next_obs [M, O] -> [M]. One call is one batched network evaluation."""
+"""V'(s): next_obs [M, O] -> [M] (or [M, J] target atoms). One call is one batched network evaluation."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,7 @@ class BackupRule:
         return tuple(range(1, self.n + 1))
 
     def combine(self, q_hat_BK: torch.Tensor) -> torch.Tensor:
-        """Mix backups [B, K] (columns ordered as :attr:`ks`) into the target [B]."""
+        """Mix backups [B, K] (columns ordered as :attr:`ks`) into the target [B]; atoms [B, K, J] -> [B, J]."""
         if self.mixture == "min":
             return q_hat_BK.min(dim=1).values
         return q_hat_BK.mean(dim=1)  # fixed (K = 1), avg, avg1
@@ -55,7 +60,7 @@ def kstep_backups(
     ks: tuple[int, ...],
     value_fn: ValueFn,
 ) -> torch.Tensor:
-    """k-step backups Q̂^(k) for each k in ``ks``: [B, K].
+    """k-step backups Q̂^(k) for each k in ``ks``: [B, K] (or [B, K, J] when ``value_fn`` gives atoms).
 
     ``value_fn`` is called once on the K·B bootstrap states stacked ([B·K, O]), so a mixture over
     K backups is K logical forward propagations in one network call (paper Table II).
@@ -69,5 +74,7 @@ def kstep_backups(
         cols = torch.as_tensor([k - 1 for k in ks], device=returns_BN.device)
         obs = next_obs_BNO.index_select(1, cols).reshape(B * K, -1)
         returns_BK, discount_BK = returns_BN.index_select(1, cols), discount_BN.index_select(1, cols)
-    v_BK = value_fn(obs).reshape(B, K)
-    return torch.addcmul(returns_BK, discount_BK, v_BK)
+    v = value_fn(obs)
+    if v.dim() == 2:  # target atoms [B·K, J]
+        return torch.addcmul(returns_BK[..., None], discount_BK[..., None], v.reshape(B, K, -1))
+    return torch.addcmul(returns_BK, discount_BK, v.reshape(B, K))

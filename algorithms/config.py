@@ -30,7 +30,8 @@ class Config:
     policy: str = "deterministic"
     """Policy family: 'deterministic' (DDPG/TD3, Gaussian exploration noise) or 'gaussian' (SAC)."""
     critics: int = 1
-    """Number of critics; with 2 the bootstrap uses the clipped minimum over target critics (TD3)."""
+    """Number of critics N (one batched ensemble); the bootstrap reduces the N target critics by
+    `critic_target` (with 2 and 'min': TD3's clipped minimum)."""
     n: int = 1
     """Step size n of the k-step backup (paper Eq. n-step bootstrapped target); 1 = DDPG's 1-step."""
     mixture: str = "fixed"
@@ -53,6 +54,25 @@ class Config:
     cross_truncation: bool = False
     """Reproduction only: let k-step windows run through time limits into the next episode,
     as the paper's reference code does (DESIGN §1). Off by default."""
+    critic_target: str = "min"
+    """How the bootstrap reduces the N target critics: 'min' (over all; TD3, SAC), 'subset-min' (over
+    `target_subset` of them, drawn afresh each update from the learner's own RNG; REDQ), 'mean', or
+    'truncated' (quantile critics: pool the N × `quantiles` target atoms, drop the largest
+    `drop_quantiles` · N; TQC)."""
+    target_subset: int = 2
+    """REDQ's M: the size of the random subset of target critics the 'subset-min' target takes the min over."""
+    quantiles: int = 0
+    """Quantile outputs per critic (TQC: 25, trained with the quantile Huber loss); 0 = scalar critics
+    (squared TD error). Needs critic_target 'truncated'."""
+    drop_quantiles: int = 2
+    """TQC's d: target atoms dropped per critic (the d · N largest of the pooled N × `quantiles`)."""
+    actor_critic_reduction: str = "auto"
+    """The Q the actor ascends: 'first' (Q_1), 'min' or 'mean' over the N critics (quantile critics:
+    each one's mean over quantiles); 'auto' = the policy's own rule (deterministic: 'first', gaussian:
+    'min'). REDQ and TQC: 'mean'."""
+    sync_every: int = 0
+    """Move the target networks every this many critic updates; 0 = together with the actor (every
+    `policy_delay`, TD3's rule). REDQ: 1 (every update, while the actor steps every 20)."""
     # --- networks and optimisation -------------------------------------------------------
     hidden: tuple[int, ...] = (300, 300)
     """Hidden layer sizes of actor and critic MLPs (ReLU)."""
@@ -112,7 +132,18 @@ class Config:
         """Raise :class:`ConfigError` for values no learner accepts; return self."""
         checks = [
             (self.policy in ("deterministic", "gaussian"), "policy must be 'deterministic' or 'gaussian'"),
-            (self.critics in (1, 2), "critics must be 1 or 2"),
+            (self.critics >= 1, "critics must be >= 1"),
+            (self.critic_target in CRITIC_TARGETS, f"critic_target must be one of {', '.join(CRITIC_TARGETS)}"),
+            (self.critic_target != "subset-min" or 1 <= self.target_subset <= self.critics,
+             "critic_target 'subset-min' needs 1 <= target_subset <= critics"),
+            (self.quantiles >= 0 and self.drop_quantiles >= 0, "quantiles and drop_quantiles must be >= 0"),
+            ((self.quantiles > 0) == (self.critic_target == "truncated"),
+             "quantile critics (quantiles >= 1) go with critic_target 'truncated', and only they"),
+            (self.quantiles == 0 or self.drop_quantiles < self.quantiles,
+             "drop_quantiles must be < quantiles (at least one target atom per critic is kept)"),
+            (self.actor_critic_reduction in ACTOR_REDUCTIONS,
+             f"actor_critic_reduction must be one of {', '.join(ACTOR_REDUCTIONS)}"),
+            (self.sync_every >= 0, "sync_every must be >= 0 (0 = with the actor)"),
             (self.n >= 1, "n must be >= 1"),
             (self.mixture in MIXTURES, f"mixture must be one of {', '.join(MIXTURES)}"),
             (not (self.mixture == "avg1" and self.n < 2), "mixture 'avg1' needs n >= 2"),
@@ -176,13 +207,17 @@ class Config:
 
 
 MIXTURES = ("fixed", "avg", "min", "avg1")
+CRITIC_TARGETS = ("min", "subset-min", "mean", "truncated")
+ACTOR_REDUCTIONS = ("auto", "first", "min", "mean")
 
 CONFIG_SCHEMA = 2
 """Version of the config's meaning; part of every run id (:func:`bench.run.grid.run_id_for`). Bump it when
 a field's default or meaning changes, so a new config can never inherit an old finished run's id."""
 
 REMEDY_FIELDS = ("policy", "critics", "n", "mixture", "target_smoothing", "target_noise", "target_noise_clip",
-                 "policy_delay", "alpha", "autotune_alpha", "target_entropy", "cross_truncation")
+                 "policy_delay", "alpha", "autotune_alpha", "target_entropy", "cross_truncation",
+                 "critic_target", "target_subset", "quantiles", "drop_quantiles", "actor_critic_reduction",
+                 "sync_every")
 """The remedy axes (DESIGN §2): an algorithm's name (:func:`algorithms.registry.name_for`) describes all of
 them; every other field is a setting that runs compared in one leaderboard row must share."""
 
@@ -249,4 +284,4 @@ def apply_overrides(cfg: Config, overrides: dict[str, str] | list[str]) -> Confi
     return dataclasses.replace(cfg, **changes).validate()
 
 
-__all__ = ["CONFIG_SCHEMA", "MIXTURES", "OBSERVATION_FIELDS", "REMEDY_FIELDS", "Config", "ConfigError", "apply_overrides", "field_docs"]
+__all__ = ["ACTOR_REDUCTIONS", "CONFIG_SCHEMA", "CRITIC_TARGETS", "MIXTURES", "OBSERVATION_FIELDS", "REMEDY_FIELDS", "Config", "ConfigError", "apply_overrides", "field_docs"]

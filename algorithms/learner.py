@@ -1,14 +1,19 @@
 """The off-policy actor-critic learner, composed of the remedy axes of DESIGN §2.
 
 ``ActorCritic(cfg, obs_dim, act_dim)`` = a policy part (:mod:`algorithms.policies`) + a critic set
-(1 critic, or 2 with the clipped minimum) + a backup rule (:mod:`algorithms.backups`). DDPG,
-MDDPG(n), MMDDPG(n-mix), TD3 and SAC differ only in those parts (see :mod:`algorithms.registry`).
+(N critics with a target reduction: 1, 2 with the clipped minimum, REDQ's random-subset min, TQC's
+truncated quantiles) + a backup rule (:mod:`algorithms.backups`). DDPG, MDDPG(n), MMDDPG(n-mix), TD3,
+SAC, REDQ and TQC differ only in those parts (see :mod:`algorithms.registry`).
 
 One update (paper Eqs. DDPG critic / n-step objective / DDPG actor)::
 
     Q̂   = mix_k( R^(k) + γ^{m_k} (1 − d) V'(s_{t+m_k}) )          # targets, no gradient
-    L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²                              # critic step
-    every `policy_delay` updates: actor step, then θ⁻ ← (1−τ)θ⁻ + τθ
+    L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²                              # critic step (quantile critics:
+                                                                    #   the quantile Huber loss)
+    every `policy_delay` updates: actor step; then (or every `sync_every`) θ⁻ ← (1−τ)θ⁻ + τθ
+
+REDQ's random subset is drawn once per update from the learner's own generator (seeded from
+``cfg.seed``, saved in :meth:`state_dict`), so a resumed run draws the same subsets.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import torch
 from algorithms.backups import BackupRule, kstep_backups
 from algorithms.buffer import Windows
 from algorithms.config import Config
-from algorithms.networks import CriticSet, polyak
+from algorithms.networks import CriticSet, polyak, quantile_huber_loss
 from algorithms.optim import FusedAdam
 from algorithms.policies import POLICIES
 
@@ -52,7 +57,14 @@ class ActorCritic:
 
     def __init__(self, cfg: Config, obs_dim: int, act_dim: int):
         self.cfg = cfg.validate()
-        self.critics = CriticSet(obs_dim, act_dim, cfg.hidden, cfg.critics)
+        actor_rule = cfg.actor_critic_reduction
+        if actor_rule == "auto":
+            actor_rule = "first" if cfg.policy == "deterministic" else "min"
+        self.critics = CriticSet(obs_dim, act_dim, cfg.hidden, cfg.critics, quantiles=cfg.quantiles,
+                                 target_rule=cfg.critic_target, subset_size=cfg.target_subset,
+                                 drop=cfg.drop_quantiles, actor_rule=actor_rule)
+        # the learner's own stream for REDQ's target subsets (nothing else draws from it)
+        self.rng = torch.Generator().manual_seed(int(np.random.SeedSequence([cfg.seed, 7]).generate_state(1)[0]))
         self.critic_opt = FusedAdam(self.critics.nets.parameters(), lr=cfg.critic_lr)
         self.policy = POLICIES[cfg.policy](cfg, obs_dim, act_dim)
         self.backup = BackupRule(cfg.n, cfg.mixture)
@@ -64,7 +76,15 @@ class ActorCritic:
     # -- targets ------------------------------------------------------------------------
     @torch.no_grad()
     def backups(self, batch: Windows, ks: tuple[int, ...]) -> torch.Tensor:
-        """k-step backups Q̂^(k) [B, K] for k in ``ks`` (each k ≤ the batch's n)."""
+        """k-step backups Q̂^(k) [B, K] for k in ``ks`` (each k ≤ the batch's n); for quantile critics
+        the mean over each backup's target atoms. Outside an update, REDQ's subset comes from torch's
+        global stream (see :meth:`CriticSet.bootstrap`)."""
+        q_hat = self._backup_atoms(batch, ks)
+        return q_hat if q_hat.dim() == 2 else q_hat.mean(dim=-1)
+
+    @torch.no_grad()
+    def _backup_atoms(self, batch: Windows, ks: tuple[int, ...]) -> torch.Tensor:
+        """Q̂^(k) [B, K], or [B, K, J] target atoms for quantile critics."""
         return kstep_backups(
             to_tensor(batch.returns),
             to_tensor(batch.discount),
@@ -89,6 +109,7 @@ class ActorCritic:
         if actor_updated:
             actor_loss, entropy = self.actor_step(obs)
             scalars += [actor_loss] if entropy is None else [actor_loss, entropy]
+        if actor_updated if self.cfg.sync_every == 0 else self.updates % self.cfg.sync_every == 0:
             self.sync_targets()
         if self.cfg.policy == "gaussian":
             scalars.append(self.policy.alpha)
@@ -105,15 +126,26 @@ class ActorCritic:
         return stats
 
     def compute_targets(self, batch: Windows) -> tuple[torch.Tensor, torch.Tensor]:
-        """(k-step backups Q̂^(k) [B, K] for k in the rule's ks, mixed target Q̂ [B]); no gradient."""
-        q_hat_BK = self.backups(batch, self.backup.ks)
-        return q_hat_BK, self.backup.combine(q_hat_BK)
+        """(k-step backups Q̂^(k) [B, K] for k in the rule's ks, mixed target Q̂ [B]); no gradient.
+        Quantile critics: the backups' means [B, K] and the mixed target atoms [B, J]."""
+        subset = None
+        if self.cfg.critic_target == "subset-min":
+            subset = torch.randperm(self.cfg.critics, generator=self.rng)[: self.cfg.target_subset].tolist()
+        with self.critics.subset(subset):
+            q_hat = self._backup_atoms(batch, self.backup.ks)
+        target = self.backup.combine(q_hat)
+        return (q_hat if q_hat.dim() == 2 else q_hat.mean(dim=-1)), target
 
     def critic_step(self, obs_BO: torch.Tensor, act_BA: torch.Tensor, target_B: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²; one Adam step. Returns (loss [], Q [C, B]), detached."""
-        q_CB = self.critics(obs_BO, act_BA)
-        loss = (q_CB - target_B).square().mean(dim=1).sum()
+        """L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)² (quantile critics: :func:`quantile_huber_loss` against the
+        target atoms [B, J]); one Adam step. Returns (loss [], Q [C, B]), detached."""
+        if self.cfg.quantiles:
+            z_CBQ = self.critics.quantiles_of(obs_BO, act_BA)
+            loss, q_CB = quantile_huber_loss(z_CBQ, target_B), z_CBQ.mean(dim=-1)
+        else:
+            q_CB = self.critics(obs_BO, act_BA)
+            loss = (q_CB - target_B).square().mean(dim=1).sum()
         self.critic_opt.step(torch.autograd.grad(loss, self.critic_opt.params))
         return loss.detach(), q_CB.detach()
 
@@ -142,7 +174,7 @@ class ActorCritic:
 
     @torch.no_grad()
     def q_values(self, obs_BO: np.ndarray, act_BA: np.ndarray) -> np.ndarray:
-        """Q_1(s, a) [B] (for instruments)."""
+        """Q_1(s, a) [B] (for instruments; quantile critics: the mean over critic 1's quantiles)."""
         return self.critics.first(to_tensor(obs_BO), to_tensor(act_BA)).numpy()
 
     # -- checkpoints --------------------------------------------------------------------
@@ -154,6 +186,7 @@ class ActorCritic:
             "policy_opt": self.policy.opt.state_dict(),
             "alpha_opt": getattr(self.policy, "alpha_opt", None) and self.policy.alpha_opt.state_dict(),
             "updates": self.updates,
+            "critic_rng": self.rng.get_state(),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -164,3 +197,5 @@ class ActorCritic:
         if d.get("alpha_opt"):
             self.policy.alpha_opt.load_state_dict(d["alpha_opt"])
         self.updates = d["updates"]
+        if "critic_rng" in d:
+            self.rng.set_state(d["critic_rng"])

@@ -12,6 +12,7 @@ whole network, checked against autograd in ``tests/test_fastpath.py``), and a se
 from __future__ import annotations
 
 import copy
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -60,20 +61,28 @@ class EnsembleMLP(nn.Module):
         """[w0, b0, w1, b1, …]: the layout :func:`algorithms.fastmlp.mlp_forward` takes."""
         return [getattr(self, f"{kind}{i}") for i in range(len(self.sizes) - 1) for kind in "wb"]
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: list[int] | None = None) -> torch.Tensor:
+        """All C networks, or only ``members`` (S of them: ``x [B, in] -> [S, B, out]``, one batched
+        call on the gathered weight slices; REDQ's target subset). Member hooks fire for those evaluated."""
+        params = self.params()
+        if members is not None:
+            index = torch.as_tensor(members, dtype=torch.long)
+            params = [p.index_select(0, index) for p in params]
+        count = self.count if members is None else len(members)
         if x.dim() == 2:
-            x = x.expand(self.count, *x.shape)
-        y = mlp_forward(x, self.params(), self.out_act)
+            x = x.expand(count, *x.shape)
+        y = mlp_forward(x, params, self.out_act)
         if any(m._forward_hooks for m in self.members):
-            y = self._report_to_members(x[0], y)
+            y = self._report_to_members(x[0], y, range(self.count) if members is None else members)
         return y
 
-    def _report_to_members(self, x_B: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    def _report_to_members(self, x_B: torch.Tensor, y: torch.Tensor, members) -> torch.Tensor:
         parts = list(y.unbind(0))
-        for c, member in enumerate(self.members):
+        for slot, c in enumerate(members):
+            member = self.members[c]
             for hook in member._forward_hooks.values():
-                out = hook(member, (x_B,), parts[c])
-                parts[c] = parts[c] if out is None else out
+                out = hook(member, (x_B,), parts[slot])
+                parts[slot] = parts[slot] if out is None else out
         return torch.stack(parts)
 
     def __getitem__(self, c: int) -> EnsembleMember:
@@ -215,37 +224,98 @@ class _Part(nn.Module):
 
 
 class CriticSet(nn.Module):
-    """C critics Q_c(s, a) as one :class:`EnsembleMLP`, with their target copy.
+    """N critics Q_c(s, a) as one :class:`EnsembleMLP`, with their target copy and the reduction rules.
 
-    ``forward(obs [B, O], act [B, A]) -> [C, B]``; ``target(...)`` the same with target weights.
-    ``bootstrap(obs, act) -> [B]`` is the value the backups bootstrap from: the target critic
-    for C = 1, the clipped minimum over target critics for C = 2 (TD3, Fujimoto et al. 2018).
+    Scalar critics (``quantiles`` = 0): one output each. Quantile critics (``quantiles`` = Q ≥ 1, TQC):
+    Q outputs each, the quantiles z_c^q(s, a) at levels τ_q = (q + ½)/Q; their value Q_c is the mean.
+
+    ``forward(obs [B, O], act [B, A]) -> [C, B]`` values (quantile critics: mean over quantiles);
+    ``quantiles_of(obs, act) -> [C, B, Q]``; ``target(...)`` the target values [C, B].
+    ``bootstrap(obs, act)`` is what the backups bootstrap from, by ``target_rule``:
+
+        min         min_c Q'_c                  [B]   (C = 1: Q'_1; C = 2: TD3's clipped minimum)
+        subset-min  min_{c ∈ S} Q'_c            [B]   S: ``subset_size`` of the C, drawn per update (REDQ)
+        mean        mean_c Q'_c                 [B]
+        truncated   the C·Q target atoms sorted, the ``drop``·C largest dropped  [B, C·Q − drop·C]  (TQC)
+
+    ``actor_value(obs, act) -> [B]`` is the Q the actor ascends, by ``actor_rule``: 'first' (Q_1,
+    DDPG/TD3), 'min' (SAC) or 'mean' (REDQ, TQC) over the C critics.
     ``nets[c]`` / ``targets[c]`` are the single critics (views, see :class:`EnsembleMLP`).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], count: int):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], count: int, quantiles: int = 0,
+                 target_rule: str = "min", subset_size: int = 2, drop: int = 0, actor_rule: str = "first"):
         super().__init__()
-        self.nets = EnsembleMLP([obs_dim + act_dim, *hidden, 1], count)
+        self.count, self.quantiles = count, quantiles
+        self.target_rule, self.subset_size, self.drop, self.actor_rule = target_rule, subset_size, drop, actor_rule
+        self.nets = EnsembleMLP([obs_dim + act_dim, *hidden, max(quantiles, 1)], count)
         self.targets = copy.deepcopy(self.nets)
         self.targets.requires_grad_(False)
+        self._subset: list[int] | None = None
 
-    @staticmethod
-    def _run(nets: EnsembleMLP, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return nets(torch.cat([obs, act], dim=-1)).squeeze(-1)
+    def _run(self, nets: EnsembleMLP, obs: torch.Tensor, act: torch.Tensor,
+             members: list[int] | None = None) -> torch.Tensor:
+        y = nets(torch.cat([obs, act], dim=-1), members)
+        return y.squeeze(-1) if self.quantiles == 0 else y.mean(-1)
 
     def forward(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
         return self._run(self.nets, obs_BO, act_BA)
 
+    def quantiles_of(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        """z_c^q(s, a) [C, B, Q] of the online critics (quantile critics only)."""
+        return self.nets(torch.cat([obs_BO, act_BA], dim=-1))
+
     def first(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
-        """Q_1(s, a) [B] — the critic DDPG/TD3 actors ascend."""
-        return self.nets[0](torch.cat([obs_BO, act_BA], dim=-1)).squeeze(-1)
+        """Q_1(s, a) [B] — the critic DDPG/TD3 actors ascend (quantile critics: its mean over quantiles)."""
+        y = self.nets[0](torch.cat([obs_BO, act_BA], dim=-1))
+        return y.squeeze(-1) if self.quantiles == 0 else y.mean(-1)
 
     def target(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
         return self._run(self.targets, obs_BO, act_BA)
 
+    @contextmanager
+    def subset(self, members: list[int] | None):
+        """Within this block, 'subset-min' bootstraps use ``members`` (the learner's per-update draw)."""
+        self._subset = members
+        try:
+            yield
+        finally:
+            self._subset = None
+
     def bootstrap(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        if self.target_rule == "subset-min":
+            # outside an update (diagnostics, instruments) the subset comes from torch's global stream,
+            # which those observers fork: they never move the learner's own stream
+            members = self._subset if self._subset is not None else \
+                torch.randperm(self.count)[: self.subset_size].tolist()
+            return self._run(self.targets, obs_BO, act_BA, members).amin(dim=0)
+        if self.target_rule == "truncated":
+            z = self.targets(torch.cat([obs_BO, act_BA], dim=-1))  # [C, B, Q]
+            pooled = z.permute(1, 0, 2).reshape(z.shape[1], -1).sort(dim=1).values
+            return pooled[:, : pooled.shape[1] - self.drop * self.count]
         q_CB = self.target(obs_BO, act_BA)
+        if self.target_rule == "mean":
+            return q_CB.mean(dim=0)
         return q_CB[0] if len(q_CB) == 1 else q_CB.amin(dim=0)
+
+    def actor_value(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        if self.actor_rule == "first":
+            return self.first(obs_BO, act_BA)
+        q_CB = self(obs_BO, act_BA)
+        return q_CB.mean(dim=0) if self.actor_rule == "mean" else q_CB.amin(dim=0)
+
+
+def quantile_huber_loss(z_CBQ: torch.Tensor, target_BJ: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
+    """Σ_c mean_{B, q, j} |τ_q − 1{δ < 0}| · H_κ(δ),  δ = y_j − z_c^q,  τ_q = (q + ½)/Q  (Dabney et al. 2018,
+    QR-DQN Eq. 10; TQC Eq. 12 per critic), H_κ the Huber function (δ²/2 inside κ, κ(|δ| − κ/2) outside).
+    Summed over critics like the squared TD error of scalar critics; [] with gradient to ``z_CBQ``."""
+    Q = z_CBQ.shape[-1]
+    tau_Q = (torch.arange(Q, dtype=z_CBQ.dtype) + 0.5) / Q
+    delta = target_BJ[None, :, None, :] - z_CBQ[..., None]  # [C, B, Q, J]
+    abs_delta = delta.abs()
+    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
+    weight = (tau_Q[:, None] - (delta.detach() < 0).to(delta.dtype)).abs()
+    return (weight * huber).mean(dim=(1, 2, 3)).sum()
 
 
 @torch.no_grad()

@@ -51,8 +51,9 @@ class DeterministicPolicy(nn.Module):
         return critics.bootstrap(next_obs_MO, self.target_action(next_obs_MO))
 
     def loss(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Deterministic policy gradient (paper Eq. DDPG actor): maximise Q_1(s, μ(s))."""
-        return -critics.first(obs_BO, self.actor(obs_BO)).mean(), {}
+        """Deterministic policy gradient (paper Eq. DDPG actor): maximise Q_1(s, μ(s)) (or the critics'
+        min / mean, ``actor_critic_reduction``)."""
+        return -critics.actor_value(obs_BO, self.actor(obs_BO)).mean(), {}
 
     def step(self, loss: torch.Tensor) -> None:
         self.opt.step(torch.autograd.grad(loss, self.opt.params))
@@ -98,11 +99,12 @@ class EntropyPolicy(nn.Module):
         and SAC's backup gaps include that offset besides any overestimation.
         """
         a, logp = self.actor(next_obs_MO)
-        return critics.bootstrap(next_obs_MO, a) - self.alpha * logp
+        v = critics.bootstrap(next_obs_MO, a)  # [M], or target atoms [M, J] (TQC: each atom gets the bonus)
+        return v - (self.alpha * logp if v.dim() == 1 else (self.alpha * logp)[:, None])
 
     def loss(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
         a, logp = self.actor(obs_BO)
-        q = critics(obs_BO, a).amin(dim=0)
+        q = critics.actor_value(obs_BO, a)  # SAC: min over critics; REDQ, TQC: mean
         self._logp = logp.detach()
         return (self.alpha * logp - q).mean(), {"entropy": -self._logp.mean()}
 

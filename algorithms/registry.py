@@ -7,7 +7,11 @@ Each preset is the DDPG default plus the fields it changes, so MMDDPG reads as a
     mmddpg-<n>-<mix>  ddpg  + n=<n>, mixture=<mix>                  mixture over k=1..n (paper Eq. mixed)
     td3               ddpg  + critics=2, target_smoothing, policy_delay=2
     sac               ddpg  + policy='gaussian', critics=2, lr 3e-4
-    <base>-<n>[-mix]  the same backup remedy on td3 or sac (td3-5, td3-8-avg, sac-8-avg)
+    redq              sac   + critics=10, critic_target='subset-min' (M=2), actor on the mean,
+                              updates_per_step=20, policy_delay=20, sync_every=1       (Chen et al. 2021)
+    tqc               sac   + critics=5, quantiles=25, critic_target='truncated' (d=2), actor on the mean
+                                                                                     (Kuznetsov et al. 2020)
+    <base>-<n>[-mix]  the same backup remedy on td3, sac, redq or tqc (td3-5, sac-8-avg, redq-5-avg)
     <id>+<field>=<v>  any other change of a remedy axis (``ddpg+critics=2``): :func:`name_for`
 
 A run is always named by its config (:func:`name_for`): ``--algos ddpg --set n=3 mixture=avg`` runs
@@ -32,8 +36,8 @@ class UnknownAlgorithm(ValueError):
 
 
 VALID_FORMS = (
-    "ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3, sac, ddpg-<n>[-mix], td3-<n>[-mix], "
-    "sac-<n>[-mix], any of these + <remedy field>=<value> (e.g. ddpg+critics=2), or a set (paper, all); "
+    "ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3, sac, redq, tqc, ddpg-<n>[-mix], td3-<n>[-mix], "
+    "sac-<n>[-mix], redq-<n>[-mix], tqc-<n>[-mix], any of these + <remedy field>=<value> (e.g. ddpg+critics=2), or a set (paper, all); "
     "n >= 1 (avg1 needs n >= 2)"
 )
 MODEL_BASED = ("mve", "steve")
@@ -42,16 +46,24 @@ BASES: dict[str, Config] = {
     "ddpg": Config(algo="ddpg"),
     "td3": Config(algo="td3", critics=2, target_smoothing=True, policy_delay=2),
     "sac": Config(algo="sac", policy="gaussian", critics=2, actor_lr=3e-4, critic_lr=3e-4),
+    # REDQ (Chen et al., ICLR 2021; watchernyu/REDQ): N=10, M=2, G=20, one actor step per env step,
+    # targets moved every update, actor on the mean of all N
+    "redq": Config(algo="redq", policy="gaussian", critics=10, critic_target="subset-min", target_subset=2,
+                   actor_critic_reduction="mean", policy_delay=20, sync_every=1, updates_per_step=20.0,
+                   actor_lr=3e-4, critic_lr=3e-4),
+    # TQC (Kuznetsov et al., ICML 2020; sb3-contrib): N=5 critics of 25 quantiles, d=2 dropped per critic
+    "tqc": Config(algo="tqc", policy="gaussian", critics=5, critic_target="truncated", quantiles=25,
+                  drop_quantiles=2, actor_critic_reduction="mean", actor_lr=3e-4, critic_lr=3e-4),
 }
 
-FAMILY_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC"}
+FAMILY_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "redq": "REDQ", "tqc": "TQC"}
 
 SETS: dict[str, tuple[str, ...]] = {
     "paper": ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve"),
 }
-SETS["all"] = SETS["paper"] + ("mddpg-3", "mddpg-5", "mmddpg-8-min", "mmddpg-8-avg1")
+SETS["all"] = SETS["paper"] + ("mddpg-3", "mddpg-5", "mmddpg-8-min", "mmddpg-8-avg1", "redq", "tqc")
 
-_ID = re.compile(r"^(?P<base>m{0,2}ddpg|td3|sac)(?:-(?P<n>\d+)(?:-(?P<mix>[a-z0-9]+))?)?$")
+_ID = re.compile(r"^(?P<base>m{0,2}ddpg|td3|sac|redq|tqc)(?:-(?P<n>\d+)(?:-(?P<mix>[a-z0-9]+))?)?$")
 
 
 @dataclass(frozen=True)
@@ -94,7 +106,11 @@ class AlgoSpec:
                 return f"MDDPG({self.n}): {self.n}-step bootstrapped target (paper Eq. n-step)"
             return f"MMDDPG({self.n}-{self.mixture.replace('avg1', 'avg-1')}): mixed multi-step target (paper Eq. mixed)"
         base = {"td3": "TD3: twin critics, clipped min, target smoothing, delayed actor (Fujimoto et al. 2018)",
-                "sac": "SAC: squashed Gaussian policy, entropy bonus, twin critics (Haarnoja et al. 2018)"}[self.base]
+                "sac": "SAC: squashed Gaussian policy, entropy bonus, twin critics (Haarnoja et al. 2018)",
+                "redq": "REDQ: SAC with 10 critics, min over a random 2 per update, 20 updates per step "
+                        "(Chen et al. 2021)",
+                "tqc": "TQC: SAC with 5 critics of 25 quantiles, the top 2 per critic dropped from the "
+                       "pooled target (Kuznetsov et al. 2020)"}[self.base]
         if self.n == 1 and self.mixture == "fixed":
             return base
         return f"{base.split(':')[0]} with a {self.backup_text} backup"
@@ -168,6 +184,10 @@ def _relevant(cfg: Config) -> set[str]:
         fields -= {"alpha", "autotune_alpha", "target_entropy"}
     if not cfg.target_smoothing:
         fields -= {"target_noise", "target_noise_clip"}
+    if cfg.critic_target != "subset-min":
+        fields -= {"target_subset"}
+    if cfg.critic_target != "truncated":
+        fields -= {"drop_quantiles"}
     return fields
 
 
@@ -216,6 +236,15 @@ def canonical_id(base: str, n: int, mixture: str) -> str:
     return base if n == 1 else f"{base}-{n}"
 
 
+def _target_text(cfg: Config) -> str:
+    """The critic-set axis in words: how the bootstrap reduces the target critics."""
+    if cfg.critic_target == "subset-min":
+        return f"min of {cfg.target_subset} random"
+    if cfg.critic_target == "truncated":
+        return f"{cfg.quantiles} quantiles, top {cfg.drop_quantiles}/critic dropped"
+    return "single" if cfg.critics == 1 else cfg.critic_target
+
+
 def expand(names: str | list[str], *, skip_unavailable: bool = False) -> list[AlgoSpec]:
     """Expand a comma-separated list of ids and sets into specs (deduplicated, in order).
 
@@ -240,12 +269,12 @@ def listing() -> list[dict]:
     """Rows for ``bench list algos``: the named presets and sets."""
     rows = []
     for algo_id in ("ddpg", "mddpg-3", "mddpg-5", "mmddpg-8-avg", "mmddpg-8-min", "mmddpg-8-avg1",
-                    "td3", "td3-5", "td3-8-avg", "sac", "sac-8-avg"):
+                    "td3", "td3-5", "td3-8-avg", "sac", "sac-8-avg", "redq", "redq-5-avg", "tqc", "tqc-8-avg"):
         spec = parse(algo_id)
         cfg = spec.config()
-        rows.append({"id": spec.id, "family": spec.family, "critics": cfg.critics,
+        rows.append({"id": spec.id, "family": spec.family, "critics": cfg.critics, "target": _target_text(cfg),
                      "backup": spec.backup_text, "description": spec.describe()})
     for algo_id in MODEL_BASED:
-        rows.append({"id": algo_id, "family": "model-based", "critics": "-", "backup": "model expansion",
+        rows.append({"id": algo_id, "family": "model-based", "critics": "-", "target": "-", "backup": "model expansion",
                      "description": "model-based value expansion: not implemented yet (P3 issue)"})
     return rows

@@ -194,11 +194,12 @@ def cmd_list(args, console: Console) -> int:
     if args.what == "algos":
         from algorithms import registry
 
-        t = Table(title="Algorithms (any id: ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3-<n>[-mix], sac-<n>[-mix])")
-        for col in ("id", "family", "critics", "backup", "description"):
+        t = Table(title="Algorithms (any id: ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, "
+                        "{td3,sac,redq,tqc}-<n>[-mix])")
+        for col in ("id", "family", "critics", "target", "backup", "description"):
             t.add_column(col)
         for r in registry.listing():
-            t.add_row(r["id"], r["family"], str(r["critics"]), r["backup"], r["description"])
+            t.add_row(r["id"], r["family"], str(r["critics"]), r["target"], r["backup"], r["description"])
         console.print(t)
         for name, members in registry.SETS.items():
             console.print(f"[bold]{name}[/] = {', '.join(members)}")

@@ -416,7 +416,7 @@ def test_smoke_pendulum(algo_id):
         trainer.close()
     assert len(rows) == 1 and trainer.step == 300
     row = rows[0]
-    assert row["updates"] == 250  # blocks of 50 at steps 100, 150, …, 300
+    assert row["updates"] == 250 * cfg.updates_per_step  # blocks of 50 at steps 100, 150, …, 300 (REDQ: ×20)
     for key in ["critic_loss", "q_mean", "eval_return", "target_mean", "actor_loss"]:
         assert math.isfinite(row[key]), key
     for k in range(1, 6):

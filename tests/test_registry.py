@@ -101,7 +101,7 @@ def test_sets():
     assert SETS["paper"] == ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve")
     all_ids = [s.id for s in expand("all", skip_unavailable=True)]
     assert all_ids == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mddpg-3", "mddpg-5", "mmddpg-8-min",
-                       "mmddpg-8-avg1"]
+                       "mmddpg-8-avg1", "redq", "tqc"]
     assert [s.id for s in expand("paper", skip_unavailable=True)] == ["mmddpg-8-avg", "ddpg", "td3", "sac"]
     with pytest.raises(UnknownAlgorithm):
         expand("all")  # without skip_unavailable the model-based members raise
