@@ -26,9 +26,10 @@ import torch
 from algorithms.backups import BackupRule, kstep_backups
 from algorithms.buffer import Windows
 from algorithms.config import Config
-from algorithms.networks import CriticSet, polyak, quantile_huber_loss
+from algorithms.networks import CriticSet, polyak
 from algorithms.optim import FusedAdam
 from algorithms.policies import POLICIES
+from algorithms.quantiles import quantile_huber_loss
 
 
 @dataclass

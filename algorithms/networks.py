@@ -305,19 +305,6 @@ class CriticSet(nn.Module):
         return q_CB.mean(dim=0) if self.actor_rule == "mean" else q_CB.amin(dim=0)
 
 
-def quantile_huber_loss(z_CBQ: torch.Tensor, target_BJ: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
-    """Σ_c mean_{B, q, j} |τ_q − 1{δ < 0}| · H_κ(δ),  δ = y_j − z_c^q,  τ_q = (q + ½)/Q  (Dabney et al. 2018,
-    QR-DQN Eq. 10; TQC Eq. 12 per critic), H_κ the Huber function (δ²/2 inside κ, κ(|δ| − κ/2) outside).
-    Summed over critics like the squared TD error of scalar critics; [] with gradient to ``z_CBQ``."""
-    Q = z_CBQ.shape[-1]
-    tau_Q = (torch.arange(Q, dtype=z_CBQ.dtype) + 0.5) / Q
-    delta = target_BJ[None, :, None, :] - z_CBQ[..., None]  # [C, B, Q, J]
-    abs_delta = delta.abs()
-    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
-    weight = (tau_Q[:, None] - (delta.detach() < 0).to(delta.dtype)).abs()
-    return (weight * huber).mean(dim=(1, 2, 3)).sum()
-
-
 @torch.no_grad()
 def polyak(params: list[torch.Tensor], target_params: list[torch.Tensor], tau: float) -> None:
     """θ⁻ ← (1 − τ) θ⁻ + τ θ (paper Eq. target network update), one foreach op over all tensors."""

@@ -103,7 +103,7 @@ def build_parser() -> Parser:
 
     tu = sub.add_parser("tune", help="Optuna study on the step size n and the mixture rule")
     tu.add_argument("--env", help="gymnasium id (e.g. HopperBulletEnv-v0)")
-    tu.add_argument("--algo", help="family that takes the backup axis: ddpg (mddpg, mmddpg), td3, sac")
+    tu.add_argument("--algo", help="family that takes the backup axis: ddpg (mddpg, mmddpg), td3, sac, redq, tqc")
     tu.add_argument("--trials", type=positive_int("--trials"),
                     help="finished (complete or pruned) trials the study should hold; a re-run continues to it")
     tu.add_argument("--n", default="1:16", help="step size range LO:HI (default 1:16)")

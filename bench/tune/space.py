@@ -23,7 +23,7 @@ class BadTuneInput(ValueError):
     """An unusable ``bench tune`` argument (one line; the CLI exits with 2)."""
 
 
-FAMILIES = {"ddpg": "ddpg", "mddpg": "ddpg", "mmddpg": "ddpg", "td3": "td3", "sac": "sac"}
+FAMILIES = {"ddpg": "ddpg", "mddpg": "ddpg", "mmddpg": "ddpg", "td3": "td3", "sac": "sac", "redq": "redq", "tqc": "tqc"}
 """``--algo`` -> the base preset that takes the backup axis (``mddpg``/``mmddpg`` are DDPG's)."""
 
 RESERVED = {"n": "--n", "mixture": "--mix", "algo": "--algo", "seed": "--seeds", "total_steps": "--steps"}
