@@ -3,7 +3,7 @@
 Each must reach a mean evaluation return ≥ −400 within 15,000 environment steps. A run stops
 at the first evaluation that reaches the threshold, so a passing test costs less than the cap.
 The overrides shorten only the warm-up (start_steps/update_after) and evaluation; the learners
-keep their DESIGN §2 defaults (300-300 networks, lr, γ, τ, batch 100, 1 update per step).
+keep their DESIGN §2 defaults (300-300 networks, lr, γ, τ, batch 100, 1 update per step; REDQ: see EXTRA).
 """
 
 import time
@@ -20,10 +20,15 @@ OVERRIDES = ["total_steps=15000", "start_steps=1000", "update_after=1000", "eval
              "eval_episodes=5", "diag_every=0"]
 
 
-@pytest.mark.parametrize("algo", ["td3", "sac", "mmddpg-3-avg"])
+# REDQ at its G = 20 would make ~20× SAC's updates (minutes here); the learning test runs it at G = 5 with
+# one actor step per env step as in the preset (policy_delay = G), N = 10, M = 2 unchanged.
+EXTRA = {"redq": ["updates_per_step=5", "policy_delay=5"]}
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac", "mmddpg-3-avg", "redq", "tqc"])
 def test_reaches_threshold_on_pendulum(algo):
     torch.set_num_threads(1)
-    cfg = apply_overrides(parse(algo).config(), OVERRIDES)
+    cfg = apply_overrides(parse(algo).config(), OVERRIDES + EXTRA.get(algo, []))
     trainer = Trainer(cfg, "Pendulum-v1")
     t0 = time.perf_counter()
     rows = trainer.train(stop=lambda step, row: row["eval_return"] >= THRESHOLD)
