@@ -12,6 +12,7 @@ whole network, checked against autograd in ``tests/test_fastpath.py``), and a se
 from __future__ import annotations
 
 import copy
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -75,32 +76,47 @@ class EnsembleMLP(nn.Module):
         """[w0, b0, w1, b1, …]: the layout :func:`algorithms.fastmlp.mlp_forward` takes."""
         return [getattr(self, f"{kind}{i}") for i in range(len(self.sizes) - 1) for kind in "wb"]
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = mlp_forward(x, self.params(), self.out_act)
+    def forward(self, x: torch.Tensor, members: list[int] | None = None) -> torch.Tensor:
+        """All C networks, or only ``members`` (S of them: ``x [B, in] -> [S, B, out]``, one batched
+        call on the gathered weight slices; REDQ's target subset). Member hooks fire for those evaluated."""
+        params = self.params()
+        if members is not None:
+            index = torch.as_tensor(members, dtype=torch.long)
+            params = [p.index_select(0, index) for p in params]
+        y = mlp_forward(x, params, self.out_act)
         if any(m._forward_hooks for m in self.members):
-            y = self._report_to_members(x if x.dim() == 2 else x[0], y)
+            y = self._report_to_members(x if x.dim() == 2 else x[0], y,
+                                        range(self.count) if members is None else members)
         return y
 
-    def run(self, x: torch.Tensor, member: int | None = None) -> tuple[torch.Tensor, Tape]:
-        """Without autograd: (y [C, B, out], or [B, out] of network ``member`` alone; its :class:`Tape`).
-        ``x`` [B, in] (shared) or [C, B, in]. The learner's update path (see :meth:`backprop`)."""
-        if self.count == 1 and member is None:  # an ensemble of one: plain 2-D products
+    def run(self, x: torch.Tensor, member: int | None = None, members: list[int] | None = None
+            ) -> tuple[torch.Tensor, Tape]:
+        """Without autograd: (y [C, B, out] — [S, B, out] of the S networks ``members``, or [B, out] of
+        network ``member`` alone — and its :class:`Tape`). ``x`` [B, in] (shared) or [C, B, in]. The
+        learner's update path (see :meth:`backprop`); member hooks fire for the networks evaluated."""
+        if self.count == 1 and member is None and members is None:  # an ensemble of one: 2-D products
             y, tape = mlp_run(x if x.dim() == 2 else x[0], self._member_detached[0], self.out_act)
             y, tape.single = y[None], True
             return _hooked(self.members[0], tape.x, y[0])[None] if self.members[0]._forward_hooks else y, tape
-        params = self._detached if member is None else self._member_detached[member]
+        if members is not None:
+            index = torch.as_tensor(members, dtype=torch.long)
+            params = [p.index_select(0, index) for p in self._detached]
+        else:
+            params = self._detached if member is None else self._member_detached[member]
         y, tape = mlp_run(x, params, self.out_act)
         tape.member = member
         if member is not None:
             return _hooked(self.members[member], x, y), tape
         if any(m._forward_hooks for m in self.members):
-            y = self._report_to_members(x if x.dim() == 2 else x[0], y)
+            y = self._report_to_members(x if x.dim() == 2 else x[0], y,
+                                        range(self.count) if members is None else members)
         return y, tape
 
     def backprop(self, tape: Tape, g: torch.Tensor, need_w: bool = True, need_x: bool = False
                  ) -> tuple[list[torch.Tensor] | None, torch.Tensor | None]:
-        """Gradients of ⟨g, y⟩ for a :meth:`run` (``g`` shaped like its y): (gradients in :meth:`params`'
-        layout or None, the input's gradient or None; a shared [B, in] input gets the sum over members)."""
+        """Gradients of ⟨g, y⟩ for a :meth:`run` of the whole ensemble or of one member (``g`` shaped
+        like its y): (gradients in :meth:`params`' layout or None, the input's gradient or None; a
+        shared [B, in] input gets the sum over members)."""
         if tape.member is not None and need_w:
             raise ValueError("weight gradients of one member alone are not supported; run the ensemble")
         if tape.single:
@@ -110,12 +126,13 @@ class EnsembleMLP(nn.Module):
         params = self._detached if tape.member is None else self._member_detached[tape.member]
         return mlp_backprop(tape, params, g, need_w, need_x)
 
-    def _report_to_members(self, x_B: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    def _report_to_members(self, x_B: torch.Tensor, y: torch.Tensor, members) -> torch.Tensor:
         parts = list(y.unbind(0))
-        for c, member in enumerate(self.members):
+        for slot, c in enumerate(members):
+            member = self.members[c]
             for hook in member._forward_hooks.values():
-                out = hook(member, (x_B,), parts[c])
-                parts[c] = parts[c] if out is None else out
+                out = hook(member, (x_B,), parts[slot])
+                parts[slot] = parts[slot] if out is None else out
         return torch.stack(parts)
 
     def __getitem__(self, c: int) -> EnsembleMember:
@@ -299,52 +316,128 @@ class _Part(nn.Module):
 
 
 class CriticSet(nn.Module):
-    """C critics Q_c(s, a) as one :class:`EnsembleMLP`, with their target copy.
+    """N critics Q_c(s, a) as one :class:`EnsembleMLP`, with their target copy and the reduction rules.
 
-    ``forward(obs [B, O], act [B, A]) -> [C, B]``; ``target(...)`` the same with target weights.
-    ``bootstrap(obs, act) -> [B]`` is the value the backups bootstrap from: the target critic
-    for C = 1, the clipped minimum over target critics for C = 2 (TD3, Fujimoto et al. 2018).
+    Scalar critics (``quantiles`` = 0): one output each. Quantile critics (``quantiles`` = Q ≥ 1, TQC):
+    Q outputs each, the quantiles z_c^q(s, a) at levels τ_q = (q + ½)/Q; their value Q_c is the mean.
+
+    ``forward(obs [B, O], act [B, A]) -> [C, B]`` values (quantile critics: mean over quantiles);
+    ``quantiles_of(obs, act) -> [C, B, Q]``; ``target(...)`` the target values [C, B].
+    ``bootstrap(obs, act)`` is what the backups bootstrap from, by ``target_rule``:
+
+        min         min_c Q'_c                  [B]   (C = 1: Q'_1; C = 2: TD3's clipped minimum)
+        subset-min  min_{c ∈ S} Q'_c            [B]   S: ``subset_size`` of the C, drawn per update (REDQ)
+        mean        mean_c Q'_c                 [B]
+        truncated   the C·Q target atoms sorted, the ``drop``·C largest dropped  [B, C·Q − drop·C]  (TQC)
+
+    ``actor_value(obs, act) -> [B]`` is the Q the actor ascends, by ``actor_rule``: 'first' (Q_1,
+    DDPG/TD3), 'min' (SAC) or 'mean' (REDQ, TQC) over the C critics.
     ``nets[c]`` / ``targets[c]`` are the single critics (views, see :class:`EnsembleMLP`).
     :meth:`run` / :meth:`backprop` are the no-autograd path of the learner's update.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], count: int):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], count: int, quantiles: int = 0,
+                 target_rule: str = "min", subset_size: int = 2, drop: int = 0, actor_rule: str = "first"):
         super().__init__()
         self.obs_dim = obs_dim
-        self.nets = EnsembleMLP([obs_dim + act_dim, *hidden, 1], count)
+        self.count, self.quantiles = count, quantiles
+        self.target_rule, self.subset_size, self.drop, self.actor_rule = target_rule, subset_size, drop, actor_rule
+        self.nets = EnsembleMLP([obs_dim + act_dim, *hidden, max(quantiles, 1)], count)
         self.targets = copy.deepcopy(self.nets)
         self.targets.requires_grad_(False)
+        self._subset: list[int] | None = None
 
-    @staticmethod
-    def _run(nets: EnsembleMLP, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return nets(torch.cat([obs, act], dim=-1)).squeeze(-1)
+    def _run(self, nets: EnsembleMLP, obs: torch.Tensor, act: torch.Tensor,
+             members: list[int] | None = None) -> torch.Tensor:
+        y = nets(torch.cat([obs, act], dim=-1), members)
+        return y.squeeze(-1) if self.quantiles == 0 else y.mean(-1)
 
     def forward(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
         return self._run(self.nets, obs_BO, act_BA)
 
-    def first(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
-        """Q_1(s, a) [B] — the critic DDPG/TD3 actors ascend."""
-        return self.nets[0](torch.cat([obs_BO, act_BA], dim=-1)).squeeze(-1)
+    def quantiles_of(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        """z_c^q(s, a) [C, B, Q] of the online critics (quantile critics only)."""
+        return self.nets(torch.cat([obs_BO, act_BA], dim=-1))
 
-    def target(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
-        return self.targets.run(torch.cat([obs_BO, act_BA], dim=-1))[0].squeeze(-1)
+    def first(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        """Q_1(s, a) [B] — the critic DDPG/TD3 actors ascend (quantile critics: its mean over quantiles)."""
+        y = self.nets[0](torch.cat([obs_BO, act_BA], dim=-1))
+        return y.squeeze(-1) if self.quantiles == 0 else y.mean(-1)
+
+    def target(self, obs_BO: torch.Tensor, act_BA: torch.Tensor, members: list[int] | None = None
+               ) -> torch.Tensor:
+        """Target values Q'_c(s, a) [C, B] (or [S, B] of ``members``), without autograd."""
+        y = self.targets.run(torch.cat([obs_BO, act_BA], dim=-1), members=members)[0]
+        return y.squeeze(-1) if self.quantiles == 0 else y.mean(-1)
+
+    @contextmanager
+    def subset(self, members: list[int] | None):
+        """Within this block, 'subset-min' bootstraps use ``members`` (the learner's per-update draw)."""
+        self._subset = members
+        try:
+            yield
+        finally:
+            self._subset = None
 
     def bootstrap(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        if self.target_rule == "subset-min":
+            # outside an update (diagnostics, instruments) the subset comes from torch's global stream,
+            # which those observers fork: they never move the learner's own stream
+            members = self._subset if self._subset is not None else \
+                torch.randperm(self.count)[: self.subset_size].tolist()
+            return self.target(obs_BO, act_BA, members).amin(dim=0)
+        if self.target_rule == "truncated":
+            z = self.targets.run(torch.cat([obs_BO, act_BA], dim=-1))[0]  # [C, B, Q]
+            pooled = z.permute(1, 0, 2).reshape(z.shape[1], -1).sort(dim=1).values
+            return pooled[:, : pooled.shape[1] - self.drop * self.count]
         q_CB = self.target(obs_BO, act_BA)
+        if self.target_rule == "mean":
+            return q_CB.mean(dim=0)
         return q_CB[0] if len(q_CB) == 1 else q_CB.amin(dim=0)
 
+    # -- the update's path: no autograd ----------------------------------------------------------
     def run(self, obs_BO: torch.Tensor, act_BA: torch.Tensor, member: int | None = None
             ) -> tuple[torch.Tensor, Tape]:
-        """Q(s, a) [C, B] (or [B] of critic ``member``) without autograd, and the tape for :meth:`backprop`."""
-        q, tape = self.nets.run(torch.cat([obs_BO, act_BA], dim=-1), member)
-        return q.squeeze(-1), tape
+        """The critics' outputs [C, B, K] (K = 1, or the Q quantiles; [B, K] of critic ``member`` alone)
+        without autograd, and the tape for :meth:`backprop`."""
+        return self.nets.run(torch.cat([obs_BO, act_BA], dim=-1), member)
 
-    def backprop(self, tape: Tape, g_q: torch.Tensor, need_w: bool = True
+    def backprop(self, tape: Tape, g_y: torch.Tensor, need_w: bool = True
                  ) -> tuple[list[torch.Tensor] | None, torch.Tensor | None]:
-        """For a :meth:`run` and g = ∂L/∂Q (shaped like its Q): (∂L/∂θ_Q if ``need_w``, else None;
+        """For a :meth:`run` and g = ∂L/∂y (shaped like its outputs): (∂L/∂θ_Q if ``need_w``, else None;
         ∂L/∂a [B, A] if not ``need_w`` — the actor's path through frozen critics — else None)."""
-        grads, g_x = self.nets.backprop(tape, g_q.unsqueeze(-1), need_w=need_w, need_x=not need_w)
+        grads, g_x = self.nets.backprop(tape, g_y, need_w=need_w, need_x=not need_w)
         return grads, (None if g_x is None else g_x[..., self.obs_dim:])
+
+    def ascent(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(v [B], ∂(−mean_B v)/∂a [B, A]) for the value the actor ascends, by ``actor_rule``: Q_1 ('first',
+        DDPG/TD3: only critic 1 is run), min_c Q_c ('min', SAC: −1/B on each row's minimising critic) or
+        mean_c Q_c ('mean', REDQ/TQC); a quantile critic's Q is the mean of its quantiles. No critic
+        weight gradient is computed."""
+        B = obs_BO.shape[0]
+        if self.actor_rule == "first":
+            y, tape = self.run(obs_BO, act_BA, member=0)                       # [B, K]
+            v_B = y.mean(-1)
+            g = torch.full_like(y, -1.0 / (B * y.shape[-1]))
+        else:
+            y, tape = self.run(obs_BO, act_BA)                                 # [C, B, K]
+            C, K = y.shape[0], y.shape[-1]
+            q_CB = y.mean(-1)
+            if self.actor_rule == "mean":
+                v_B = q_CB.mean(dim=0)
+                g = torch.full_like(y, -1.0 / (B * C * K))
+            else:
+                v_B, which_B = q_CB.min(dim=0)
+                g = torch.zeros_like(q_CB).scatter_(0, which_B[None], -1.0 / (B * K)).unsqueeze(-1)
+                g = g if K == 1 else g.expand(y.shape).contiguous()
+        return v_B, self.backprop(tape, g, need_w=False)[1]
+
+    def actor_value(self, obs_BO: torch.Tensor, act_BA: torch.Tensor) -> torch.Tensor:
+        """The value :meth:`ascent` ascends, on the autograd path (for instruments and tests)."""
+        if self.actor_rule == "first":
+            return self.first(obs_BO, act_BA)
+        q_CB = self(obs_BO, act_BA)
+        return q_CB.mean(dim=0) if self.actor_rule == "mean" else q_CB.amin(dim=0)
 
 
 @torch.no_grad()

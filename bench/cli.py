@@ -103,7 +103,7 @@ def build_parser() -> Parser:
 
     tu = sub.add_parser("tune", help="Optuna study on the step size n and the mixture rule")
     tu.add_argument("--env", help="gymnasium id (e.g. HopperBulletEnv-v0)")
-    tu.add_argument("--algo", help="family that takes the backup axis: ddpg (mddpg, mmddpg), td3, sac")
+    tu.add_argument("--algo", help="family that takes the backup axis: ddpg (mddpg, mmddpg), td3, sac, redq, tqc")
     tu.add_argument("--trials", type=positive_int("--trials"),
                     help="finished (complete or pruned) trials the study should hold; a re-run continues to it")
     tu.add_argument("--n", default="1:16", help="step size range LO:HI (default 1:16)")
@@ -194,11 +194,12 @@ def cmd_list(args, console: Console) -> int:
     if args.what == "algos":
         from algorithms import registry
 
-        t = Table(title="Algorithms (any id: ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3-<n>[-mix], sac-<n>[-mix])")
-        for col in ("id", "family", "critics", "backup", "description"):
+        t = Table(title="Algorithms (any id: ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, "
+                        "{td3,sac,redq,tqc}-<n>[-mix])")
+        for col in ("id", "family", "critics", "target", "backup", "description"):
             t.add_column(col)
         for r in registry.listing():
-            t.add_row(r["id"], r["family"], str(r["critics"]), r["backup"], r["description"])
+            t.add_row(r["id"], r["family"], str(r["critics"]), r["target"], r["backup"], r["description"])
         console.print(t)
         for name, members in registry.SETS.items():
             console.print(f"[bold]{name}[/] = {', '.join(members)}")

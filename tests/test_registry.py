@@ -125,7 +125,7 @@ def test_sets():
     assert SETS["paper"] == ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve")
     all_ids = [s.id for s in expand("all")]
     assert all_ids == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve", "mddpg-3", "mddpg-5", "mmddpg-8-min",
-                       "mmddpg-8-avg1"]
+                       "mmddpg-8-avg1", "redq", "tqc"]
     assert [s.id for s in expand("paper")] == ["mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve"]
 
 

@@ -3,8 +3,9 @@
 (Importing this module does not import torch, so ``bench --help`` stays fast.)
 
 For each algorithm, one short *real* run on the task (:func:`profile_algo`): ``warmup`` env steps with
-uniformly random actions fill the buffer, then ``updates`` env steps with the learner's exploration and
-one gradient update each, then one evaluation episode, all under a
+uniformly random actions fill the buffer, then env steps with the learner's exploration and the preset's
+G = ``updates_per_step`` gradient updates each (1; REDQ 20), ``updates`` updates in all, then one
+evaluation episode, all under a
 :class:`~bench.measure.compute.ComputeInstrument` on one CPU thread. The single-core float32 matmul peak
 (:func:`matmul_peak`) is measured in the same command, so the FLOP/s an update achieves can be read
 as a fraction of what this core does on a large matmul.
@@ -145,13 +146,17 @@ def matmul_peak(size: int = 1024, repeats: int = 10) -> float:
 
 
 def profile_config(spec, updates: int, warmup: int, seed: int = 0):
-    """The preset's config for a profile run: ``warmup`` random steps, then one update per env step
-    (model-based expansion: one model update per env step too, and model targets from the first update,
-    so the run measures the steady state's cost rather than the 1-step targets of the warm-up)."""
+    """The preset's config for a profile run: ``warmup`` random steps, then the preset's G updates per
+    env step (G = ``updates_per_step``, a whole number ≥ 1; REDQ 20) until ``updates`` updates are done
+    (model-based expansion: model targets from the first update, so the run measures the steady state's
+    cost rather than the 1-step targets of the warm-up; the preset's model updates per env step)."""
+    cfg = spec.config()
+    per_step = max(1, round(cfg.updates_per_step))
+    steps = -(-updates // per_step)
     return dataclasses.replace(
-        spec.config(), total_steps=warmup + updates, start_steps=warmup, update_after=warmup + 1,
-        update_every=1, updates_per_step=1.0, eval_every=warmup + updates, eval_episodes=1,
-        diag_every=0, seed=seed, model_warmup=0, model_updates_per_step=1.0).validate()
+        cfg, total_steps=warmup + steps, start_steps=warmup, update_after=warmup + 1,
+        update_every=1, updates_per_step=float(per_step), eval_every=warmup + steps, eval_episodes=1,
+        diag_every=0, seed=seed, model_warmup=0).validate()
 
 
 def profile_algo(spec, env_id: str, updates: int, warmup: int, seed: int = 0,
@@ -217,11 +222,18 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def training_step_ms(t: dict[str, float]) -> float:
-    """ms of one env step with its update: env step + action selection + window sampling + update (which
-    contains the imagined rollout) + model training (once per env step in a profile run)."""
-    return sum(t.get(f"ms_{p}", 0.0) for p in ("env_step", "action_selection", "window_sampling", "update",
+def training_step_ms(t: dict[str, float], updates_per_step: float = 1.0) -> float:
+    """ms of one env step with its G updates: env step + action selection + window sampling (one call
+    per step, for all G) + model training (one call per update block = per env step in a profile run)
+    + G × update (which contains the imagined rollout of model-based expansion)."""
+    once = sum(t.get(f"ms_{p}", 0.0) for p in ("env_step", "action_selection", "window_sampling",
                                                 "model_training"))
+    return once + updates_per_step * t.get("ms_update", 0.0)
+
+
+def _per_step(r: ProfileResult) -> float:
+    """G: gradient updates per env step of the profiled config."""
+    return float(r.config.get("updates_per_step", 1.0))
 
 
 TABLE2_HEAD = ["algo", "FP", "BP", "Total", "paper FP", "paper BP", "paper Total", "FP calls", "BP calls"]
@@ -275,7 +287,8 @@ def flop_rows(results: list[ProfileResult]) -> list[list[str]]:
         rows.append([r.algo, _flops(t["flops_critic_fwd"]), _flops(t["flops_critic_bwd"]),
                      f"{critic / base_critic:.2f}×" if base_critic else "—",
                      _flops(t["flops_actor_fwd"]), _flops(t["flops_actor_bwd"]), _flops(model),
-                     _flops(t["flops_per_update"]), _flops(t["flops_per_update"] + t["flops_explore"]),
+                     _flops(t["flops_per_update"]),
+                     _flops(_per_step(r) * t["flops_per_update"] + t["flops_explore"]),
                      f"{t['ms_per_update']:.2f}", f"{r.flops_per_s / 1e9:.1f}", f"{100 * r.peak_fraction:.1f} %"])
     return rows
 
@@ -286,8 +299,8 @@ def phase_rows(results: list[ProfileResult]) -> tuple[list[str], list[list[str]]
     for r in results:
         t = r.totals
         rows.append([r.algo, *(f"{t[f'ms_{p}']:.3f}" if f"ms_{p}" in t else "—" for p in used),
-                     f"{training_step_ms(t):.2f}"])
-    return ["algo", *(p.replace("_", " ") for p in used), "training step"], rows
+                     _num(_per_step(r)), f"{training_step_ms(t, _per_step(r)):.2f}"])
+    return ["algo", *(p.replace("_", " ") for p in used), "updates / step", "training step"], rows
 
 
 def comparison_sentences(results: list[ProfileResult]) -> list[str]:
@@ -355,7 +368,8 @@ def render_markdown(results: list[ProfileResult], *, command: str, env_id: str, 
     header = (f"Generated by `{command}` on {socket.gethostname()} ({cpu_model()}, {platform.machine()}, "
               f"torch {torch.__version__}, 1 thread) on {stamp}; the command took {wall_s:.0f} s.")
     method = (f"Each algorithm is one short real run on `{env_id}`: {warmup} env steps with random actions "
-              f"fill the buffer, then {updates} env steps with exploration and one gradient update each "
+              "fill the buffer, then env steps with exploration and the preset's G gradient updates each "
+              f"(G = 1; REDQ 20), {updates} updates in all "
               f"(batch {cfg.get('batch_size')}, MLPs {hidden}, policy delay as in the preset), then one "
               "evaluation episode. FLOPs come from `torch.utils.flop_counter` on one update in every "
               f"{FLOP_EVERY} (matmul-class ops only: element-wise ops and Adam count zero); those sampled "
@@ -375,15 +389,15 @@ def render_markdown(results: list[ProfileResult], *, command: str, env_id: str, 
                  "and backward, of one update (actor phase weighted by actor updates per critic update).")
     flop_note = ("Critic = target computation + critic step, per critic update; actor = one actor update "
                  "(TD3 does one every 2 critic updates); total / update = critic + model + actor × actor "
-                 "updates per critic update; per training step (one env step with its update, as in a real "
-                 "run after the warm-up) adds action selection. GFLOP/s = total / update ÷ ms / update (the "
+                 "updates per critic update; per training step (one env step with its G updates, as in a real "
+                 "run after the warm-up) = G × total / update + action selection. GFLOP/s = total / update ÷ ms / update (the "
                  "whole `learner.update`, including Adam and bookkeeping); 'of peak' relates it to the matmul "
                  "peak above.")
     phase_note = ("env step = `env.step` only; action selection = `learner.explore`; window sampling = "
                   "`buffer.sample`; target computation … target sync are the four phases of "
                   "`learner.update`; evaluation = one deterministic episode. *training step* = env step + "
-                  "action selection + window sampling + the whole update: one env step of a real run after "
-                  "its warm-up.")
+                  "action selection + window sampling + G × the whole update (G = updates / step): one env "
+                  "step of a real run after its warm-up.")
     parts = [
         "# Compute profile: the paper's Table II, measured", "", header, "", method, "",
         "## Table II, measured (per critic update)", "", _md_table(TABLE2_HEAD, table2_rows(results)), "",
