@@ -53,16 +53,16 @@ class DeterministicPolicy(nn.Module):
         return critics.bootstrap(next_obs_MO, self.target_action(next_obs_MO))
 
     def improve(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Deterministic policy gradient (paper Eq. DDPG actor): one step on L = −mean_B Q_1(s, μ(s)).
+        """Deterministic policy gradient (paper Eq. DDPG actor): one step on L = −mean_B Q_1(s, μ(s))
+        (or the critics' min / mean, ``actor_critic_reduction``).
 
-        ∂L/∂θ_μ = ∂μ/∂θ_μ ᵀ ∂Q_1/∂a · (−1/B): the critic is run and back-propagated to its action input
-        only (no critic weight gradient), then the actor is back-propagated with weight gradients.
+        ∂L/∂θ_μ = ∂μ/∂θ_μ ᵀ ∂L/∂a: the critics are run and back-propagated to their action input only
+        (:meth:`CriticSet.ascent`: no critic weight gradient), then the actor with weight gradients.
         """
         mu_BA, actor_tape = self.actor.run(obs_BO)
-        q_B, critic_tape = critics.run(obs_BO, mu_BA, member=0)
-        _, g_BA = critics.backprop(critic_tape, torch.full_like(q_B, -1.0 / len(q_B)), need_w=False)
+        v_B, g_BA = critics.ascent(obs_BO, mu_BA)
         self.opt.step(self.actor.backprop(actor_tape, g_BA))
-        return -q_B.mean(), {}
+        return -v_B.mean(), {}
 
     def target_pairs(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """(online, target) parameters the learner's target sync moves: μ_θ → μ_θ⁻."""
@@ -105,7 +105,8 @@ class EntropyPolicy(nn.Module):
         and SAC's backup gaps include that offset besides any overestimation.
         """
         a, logp, _ = self.sample(self.actor.run(next_obs_MO)[0])
-        return critics.bootstrap(next_obs_MO, a) - self.alpha * logp
+        v = critics.bootstrap(next_obs_MO, a)  # [M], or target atoms [M, J] (TQC: each atom gets the bonus)
+        return v - (self.alpha * logp if v.dim() == 1 else (self.alpha * logp)[:, None])
 
     def sample(self, out_B2A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple]:
         """a ~ π(·|s), log π(a|s) and the head's saved tensors from the network output (torch's RNG)."""
@@ -113,17 +114,14 @@ class EntropyPolicy(nn.Module):
         return squashed_gaussian_forward(out_B2A, eps, LOG_STD_MIN, LOG_STD_MAX)
 
     def improve(self, critics: CriticSet, obs_BO: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """One step on L = mean_B(α log π(a|s) − min_c Q_c(s, a)), a ~ π(·|s) reparameterised, then (if
-        learned) one step of the temperature. By hand: ∂L/∂Q_c = −1/B on the minimising critic of each
-        row, back-propagated through the frozen critics to a, then through the sampling head (with
-        ∂L/∂log π = α/B) and the policy network."""
+        """One step on L = mean_B(α log π(a|s) − V(s, a)), a ~ π(·|s) reparameterised, V = min_c Q_c (SAC)
+        or mean_c Q_c (REDQ, TQC; ``actor_critic_reduction``), then (if learned) one step of the
+        temperature. By hand: ∂L/∂a from the frozen critics (:meth:`CriticSet.ascent`), then through
+        the sampling head (with ∂L/∂log π = α/B) and the policy network."""
         out, actor_tape = self.actor.run(obs_BO)
         a_BA, logp_B, head = self.sample(out)
-        q_CB, critic_tape = critics.run(obs_BO, a_BA)
-        q_B, which_B = q_CB.min(dim=0)
+        q_B, g_BA = critics.ascent(obs_BO, a_BA)
         B = len(q_B)
-        g_CB = torch.zeros_like(q_CB).scatter_(0, which_B[None], -1.0 / B)
-        _, g_BA = critics.backprop(critic_tape, g_CB, need_w=False)
         alpha = self.alpha
         g_out = squashed_gaussian_backward(head, g_BA, torch.full_like(logp_B, 1.0 / B) * alpha)
         self.opt.step(self.actor.backprop(actor_tape, g_out))

@@ -94,7 +94,7 @@ def build_parser() -> Parser:
     pf.add_argument("--reps", type=positive_int("--reps"), default=2, help="interleaved repetitions (median)")
     pf.add_argument("--warmup", type=positive_int("--warmup"), default=1000, help="random steps before timing")
     pf.add_argument("--cases", default="all", help="comma-separated: ddpg, td3, sac, mddpg-8, mmddpg-8-avg, "
-                                                   "limit, grid, memory, or all")
+                                                   "mve, steve (cost vs overbench ddpg), limit, grid, memory, or all")
     pf.add_argument("--env", default="HalfCheetahBulletEnv-v0", help="gymnasium id (default HalfCheetahBulletEnv-v0)")
     pf.add_argument("--out", default="results", help="where perf.md goes (default results/)")
     pf.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
@@ -103,7 +103,7 @@ def build_parser() -> Parser:
 
     tu = sub.add_parser("tune", help="Optuna study on the step size n and the mixture rule")
     tu.add_argument("--env", help="gymnasium id (e.g. HopperBulletEnv-v0)")
-    tu.add_argument("--algo", help="family that takes the backup axis: ddpg (mddpg, mmddpg), td3, sac")
+    tu.add_argument("--algo", help="family that takes the backup axis: ddpg (mddpg, mmddpg), td3, sac, redq, tqc")
     tu.add_argument("--trials", type=positive_int("--trials"),
                     help="finished (complete or pruned) trials the study should hold; a re-run continues to it")
     tu.add_argument("--n", default="1:16", help="step size range LO:HI (default 1:16)")
@@ -194,11 +194,12 @@ def cmd_list(args, console: Console) -> int:
     if args.what == "algos":
         from algorithms import registry
 
-        t = Table(title="Algorithms (any id: ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3-<n>[-mix], sac-<n>[-mix])")
-        for col in ("id", "family", "critics", "backup", "description"):
+        t = Table(title="Algorithms (any id: ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, "
+                        "{td3,sac,redq,tqc}-<n>[-mix])")
+        for col in ("id", "family", "critics", "target", "backup", "description"):
             t.add_column(col)
         for r in registry.listing():
-            t.add_row(r["id"], r["family"], str(r["critics"]), r["backup"], r["description"])
+            t.add_row(r["id"], r["family"], str(r["critics"]), r["target"], r["backup"], r["description"])
         console.print(t)
         for name, members in registry.SETS.items():
             console.print(f"[bold]{name}[/] = {', '.join(members)}")
@@ -244,11 +245,7 @@ def plan_run(args) -> tuple[list, str]:
     if not envs:
         raise BadInput(f"--envs {args.envs!r} names no env (e.g. --envs HopperBulletEnv-v0,Pendulum-v1)")
     envs = [suites.resolve_env_id(e) for e in dict.fromkeys(envs)]
-    specs = registry.expand(args.algos, skip_unavailable=True)
-    asked = {m for item in args.algos.lower().split(",") for m in registry.SETS.get(item.strip(), ())}
-    skipped = sorted(asked & set(registry.MODEL_BASED))
-    if skipped:
-        print(f"note: skipping {', '.join(skipped)} (model-based expansion, not implemented yet)", file=sys.stderr)
+    specs = registry.expand(args.algos)
     overrides = list(args.set)
     if args.steps:
         overrides.append(f"total_steps={args.steps}")

@@ -402,7 +402,7 @@ def test_action_scaler_keeps_the_env_shape_and_rejects_unbounded_spaces():
 
 SMOKE = ["total_steps=300", "start_steps=100", "update_after=100", "update_every=50", "eval_every=300",
          "eval_episodes=1", "batch_size=32", "hidden=64,64", "diag_every=50"]
-SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing() if r["id"] not in MODEL_BASED]
+SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing() if r["id"] not in MODEL_BASED]  # those: test_expansion.py
                                + ["mddpg-3", "td3-5", "sac-8-avg"]))
 
 
@@ -416,7 +416,7 @@ def test_smoke_pendulum(algo_id):
         trainer.close()
     assert len(rows) == 1 and trainer.step == 300
     row = rows[0]
-    assert row["updates"] == 250  # blocks of 50 at steps 100, 150, …, 300
+    assert row["updates"] == 250 * cfg.updates_per_step  # blocks of 50 at steps 100, 150, …, 300 (REDQ: ×20)
     for key in ["critic_loss", "q_mean", "eval_return", "target_mean", "actor_loss"]:
         assert math.isfinite(row[key]), key
     for k in range(1, 6):
