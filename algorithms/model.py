@@ -27,7 +27,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from algorithms.config import Config
-from algorithms.networks import EnsembleMLP
+from algorithms.fastmlp import Tape
+from algorithms.networks import EnsembleMLP, _hooked
 from algorithms.optim import FusedAdam
 
 
@@ -80,17 +81,30 @@ class EnsembleModel(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
 
+    def run(self, x: torch.Tensor) -> tuple[torch.Tensor, Tape]:
+        """:meth:`forward` without autograd (this module's hooks fire), and the tape for :meth:`backprop`."""
+        y, tape = self.net.run(x)
+        return _hooked(self, x, y), tape
+
+    def backprop(self, tape: Tape, g: torch.Tensor) -> list[torch.Tensor]:
+        """∂⟨g, y⟩/∂θ for a :meth:`run` (the members' weight gradients; no input gradient)."""
+        return self.net.backprop(tape, g)[0]
+
     def predict(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Every member on every row: obs [N, O] (shared) or [M, N, O] (member m on its own rows).
-        Returns (next obs [M, N, O], reward [M, N], termination logit [M, N])."""
-        out = self(self.in_norm.normalize(torch.cat([obs, act], dim=-1)))
+        Returns (next obs [M, N, O], reward [M, N], termination logit [M, N]); no autograd."""
+        out = self.run(self.in_norm.normalize(torch.cat([obs, act], dim=-1)))[0]
         O = self.obs_dim
         next_obs = obs + self.delta_norm.denormalize(out[..., :O])
         return next_obs, out[..., O], out[..., O + 1]
 
     def loss(self, obs, act, next_obs, reward, terminated) -> torch.Tensor:
         """Σ_m of the member's mean losses on its own rows ([M, B, …] each, see the module docstring)."""
-        out = self(self.in_norm.normalize(torch.cat([obs, act], dim=-1)))
+        return self.head_loss(self(self.in_norm.normalize(torch.cat([obs, act], dim=-1))), obs, next_obs,
+                              reward, terminated)
+
+    def head_loss(self, out, obs, next_obs, reward, terminated) -> torch.Tensor:
+        """:meth:`loss` from the network's outputs ``out`` [M, B, O+2]."""
         O = self.obs_dim
         delta = self.delta_norm.normalize(next_obs - obs)
         dyn = (out[..., :O] - delta).square().mean(dim=(1, 2))
@@ -134,8 +148,12 @@ class WorldModel:
         """One Adam step on member-wise batches [M, B_m, …]; returns the loss (detached)."""
         self.net.in_norm.update(torch.cat([obs, act], dim=-1))
         self.net.delta_norm.update(next_obs - obs)
-        loss = self.net.loss(obs, act, next_obs, reward, terminated)
-        self.opt.step(torch.autograd.grad(loss, self.opt.params))
+        # autograd on the loss head only; the members' backward is the hand-written one (EnsembleMLP.backprop)
+        out, tape = self.net.run(self.net.in_norm.normalize(torch.cat([obs, act], dim=-1)))
+        out = out.detach().requires_grad_(True)
+        loss = self.net.head_loss(out, obs, next_obs, reward, terminated)
+        (g,) = torch.autograd.grad(loss, out)
+        self.opt.step(self.net.backprop(tape, g))
         self.updates += 1
         return loss.detach()
 

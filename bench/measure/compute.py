@@ -218,7 +218,8 @@ class ComputeInstrument:
                 if isinstance(module, torch.nn.Module):
                     self._group_of[id(module)] = group
                     self._handles.append(module.register_forward_hook(self._on_forward))
-        backprops = {"critic": learner.critics.nets, "actor": getattr(learner.policy, "actor", None)}
+        backprops = {"critic": learner.critics.nets, "actor": getattr(learner.policy, "actor", None),
+                     "model": getattr(learner, "model", None)}
         for group, net in backprops.items():
             if callable(getattr(net, "backprop", None)):
                 net.backprop = self._counted_backprop(net.backprop, group)
@@ -323,7 +324,8 @@ class ComputeInstrument:
             phase = self._phase
             if phase is not None and phase not in TRAINING_PHASES:
                 x = tape.x
-                members = x.shape[0] if x.dim() == 3 else 1
+                # per network, except the model: one call = all M members on B rows (as its forwards count)
+                members = x.shape[0] if x.dim() == 3 and group != "model" else 1
                 cell = self.props[(phase, group, "bwd")]
                 cell[0] += members * x.shape[-2] / self.trainer.cfg.batch_size
                 cell[1] += members
