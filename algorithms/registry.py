@@ -15,10 +15,10 @@ A run is always named by its config (:func:`name_for`): ``--algos ddpg --set n=3
 
 Model-based expansion (:mod:`algorithms.expansion`) is DDPG + a learned model + one target rule::
 
-    mve          ddpg  + expansion=mve, horizon=3, model_members=2          (Feinberg et al. 2018)
+    mve          ddpg  + expansion=mve, horizon=3, model_members=1          (Feinberg et al. 2018)
     steve        ddpg  + expansion=steve, critics=2, horizon=3, model_members=2   (Buckman et al. 2018)
-    mve-paper    mve / steve with the reference code's sizes: 4 members (STEVE: 4 target critics, so
-    steve-paper  4×4×4 candidates per horizon), hidden 128, model 8 layers of 512, batch 512,
+    mve-paper    mve / steve with the reference code's sizes: MVE one model, STEVE 4 members and 4 target
+    steve-paper  critics (4×4×4 candidates per horizon), hidden 128, model 8 layers of 512, batch 512,
                  10k model updates before model targets, 4 updates (policy and model) per env step
 
 ``mve``/``steve`` are CPU-sized (README, "Model-based expansion"); their ids take remedy changes like
@@ -48,13 +48,14 @@ VALID_FORMS = (
 MODEL_BASED = ("mve", "steve", "mve-paper", "steve-paper")
 """Ids of the model-based expansion presets (no n or mixture in the id: they use the 1-step window)."""
 
-_MVE = Config(algo="mve", expansion="mve", horizon=3, model_members=2)
+_MVE = Config(algo="mve", expansion="mve", horizon=3, model_members=1)
 _STEVE = Config(algo="steve", expansion="steve", critics=2, horizon=3, model_members=2)
 _PAPER_SIZES = {"hidden": (128, 128), "model_members": 4, "model_hidden": (512,) * 7, "batch_size": 512,
                 "model_batch_size": 512, "model_warmup": 10_000, "updates_per_step": 4.0,
                 "model_updates_per_step": 4.0}
 """The reference code's sizes (tensorflow/models research/steve, config/core/*.json): policy and Q MLPs
-of 128, a transition net of 8 layers of 512, batch 512, 10k model pre-training updates, 4 updates per frame."""
+of 128, a transition net of 8 layers of 512, batch 512, 10k model pre-training updates, 4 updates per frame;
+ensembles of 4 (config/core/bayesian.json, which only STEVE's configs include: MVE has one model)."""
 
 BASES: dict[str, Config] = {
     "ddpg": Config(algo="ddpg"),
@@ -62,7 +63,7 @@ BASES: dict[str, Config] = {
     "sac": Config(algo="sac", policy="gaussian", critics=2, actor_lr=3e-4, critic_lr=3e-4),
     "mve": _MVE,
     "steve": _STEVE,
-    "mve-paper": dataclasses.replace(_MVE, algo="mve-paper", **_PAPER_SIZES),
+    "mve-paper": dataclasses.replace(_MVE, algo="mve-paper", **{**_PAPER_SIZES, "model_members": 1}),
     "steve-paper": dataclasses.replace(_STEVE, algo="steve-paper", critics=4, **_PAPER_SIZES),
 }
 

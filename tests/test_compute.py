@@ -213,12 +213,12 @@ def test_profile_cli_json_and_markdown(tmp_path, capsys):
                                     "critic_update", "actor_update", "target_sync", "evaluation"}
         assert 0 < r["peak_fraction"] < 1
     assert (rows[1]["fp"], rows[1]["bp"], rows[1]["network_calls"]["fp"]) == (3, 1, 1)
-    # mve: Q′ on ŝ_1 (B rows) and on M = 2 imagined states per step for H = 3 steps: 7 logical FPs, one call
-    assert (rows[2]["fp"], rows[2]["bp"], rows[2]["network_calls"]["fp"]) == (7, 1, 1)
+    # mve: Q′ on ŝ_1 (B rows) and on the imagined state of each of H = 3 steps (one model): 4 logical FPs, one call
+    assert (rows[2]["fp"], rows[2]["bp"], rows[2]["network_calls"]["fp"]) == (4, 1, 1)
     assert {"model_training", "imagined_rollout"} <= set(rows[2]["phases"])
     assert "not implemented" not in err
     md = (tmp_path / "profile.md").read_text()
-    assert "| mmddpg-3-avg | 3 | 1 | 4 | 3 | 1 | 4 | 1 | 1 |" in md and "| mve | 7 | 1 |" in md
+    assert "| mmddpg-3-avg | 3 | 1 | 4 | 3 | 1 | 4 | 1 | 1 |" in md and "| mve | 4 | 1 |" in md
 
 
 @pytest.mark.parametrize("argv", [["--algos", "nosuch"], ["--env", "NoSuchEnv-v0"], ["--updates", "0"]])

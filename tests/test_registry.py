@@ -109,14 +109,15 @@ def test_model_based_ids_parse_and_name_back(name):
 
 def test_model_based_presets():
     mve, steve, paper = parse("mve").config(), parse("steve").config(), parse("steve-paper").config()
-    assert (mve.critics, mve.horizon, mve.model_members, mve.mve_target) == (1, 3, 2, "mean")
+    assert (mve.critics, mve.horizon, mve.model_members, mve.mve_target) == (1, 3, 1, "mean")
+    assert parse("mve-paper").config().model_members == 1  # the reference's MVE has one model
     assert (steve.critics, steve.horizon, steve.model_members) == (2, 3, 2)
     assert (paper.critics, paper.model_members, paper.hidden, paper.model_hidden, paper.batch_size,
             paper.model_warmup, paper.updates_per_step, paper.model_updates_per_step) == (
         4, 4, (128, 128), (512,) * 7, 512, 10_000, 4.0, 4.0)
     # the -paper names need the reference sizes; an expansion config is never named after ddpg and back
     assert name_for(apply_overrides(mve, ["model_members=4"])) == "mve+model_members=4"
-    assert parse("ddpg+expansion=mve+model_members=2").id == "mve"
+    assert parse("ddpg+expansion=mve+model_members=1").id == "mve"
     assert name_for(apply_overrides(parse("ddpg").config(), ["critics=2"])) == "ddpg+critics=2"
     assert parse("steve+critics=4").id == "steve+critics=4"
 
