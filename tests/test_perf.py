@@ -37,3 +37,22 @@ def test_met_rule_and_buffer_bytes():
 
     buf = ReplayBuffer(10, 3, 2)
     assert buffer_nbytes(buf) == 11 * (3 * 4 + 2 * 4 + 4 + 1 + 1 + 8) + 16 * 3 * 4
+
+
+def test_model_based_cost_cases_are_ratios_against_our_ddpg(monkeypatch):
+    """``--cases mve,steve``: one ddpg job shared by both, ratio = ddpg steps/s ÷ the case's (lower is better)."""
+    from bench.measure import perf
+
+    rates = {"ddpg": 30.0, "mve": 12.0, "steve": 6.0}
+    jobs = []
+
+    def fake_child(module, job):
+        jobs.append(job["algo"])
+        assert job["kind"] == "ours" and job["update_every"] is None
+        return {"steps_per_s": rates[job["algo"]]}
+
+    monkeypatch.setattr(perf, "run_child", fake_child)
+    rows, _ = perf.run_perf(["mve", "steve"], "HopperBulletEnv-v0", steps=10, reps=2, warmup=5)
+    assert sorted(jobs) == ["ddpg"] * 2 + ["mve"] * 2 + ["steve"] * 2
+    assert [(r.case, r.ratio, r.target, r.met) for r in rows] == [("mve cost", 2.5, 3.0, True),
+                                                                  ("steve cost", 5.0, 4.0, False)]
