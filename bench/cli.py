@@ -52,8 +52,13 @@ def build_parser() -> Parser:
     run.add_argument("--eval-every", type=positive_int("--eval-every"), help="steps between evaluations")
     run.add_argument("--workers", type=positive_int("--workers"), default=os.cpu_count() or 1,
                      help="parallel worker processes (default: all cores)")
-    run.add_argument("--executor", default="local", choices=["local"],
-                     help="where runs execute (ray arrives with its issue)")
+    run.add_argument("--executor", default="local", choices=["local", "ray"],
+                     help="where runs execute: local processes (default) or Ray tasks (pip install 'overbench[ray]')")
+    run.add_argument("--ray-address", default=None, metavar="ADDR",
+                     help="--executor ray: the cluster (auto or host:port; default: start a local one)")
+    run.add_argument("--checkpoint-dir", default=None, metavar="PATH",
+                     help="where run checkpoints go (default beside a SQLite --db, else --out; on a cluster: a "
+                          "folder every node shares)")
     run.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
     run.add_argument("--out", default="results", help="where leaderboards and run checkpoints go (default results/)")
     run.add_argument("--resume", action="store_true",
@@ -132,6 +137,12 @@ def build_parser() -> Parser:
     tu.add_argument("--workers", type=positive_int("--workers"), default=os.cpu_count() or 1,
                     help="parallel run processes for a trial's seeds (default: all cores)")
     tu.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config fields of every trial")
+    tu.add_argument("--executor", default="local", choices=["local", "ray"],
+                    help="where a trial's runs execute: local processes (default) or Ray tasks")
+    tu.add_argument("--ray-address", default=None, metavar="ADDR",
+                    help="--executor ray: the cluster (auto or host:port; default: start a local one)")
+    tu.add_argument("--checkpoint-dir", default=None, metavar="PATH",
+                    help="where run checkpoints go (default --out; on a cluster: a folder every node shares)")
     tu.add_argument("--retry-failed", type=int, default=0, metavar="R",
                     help="re-enqueue a trial whose process died, up to R times (default 0)")
     tu.add_argument("--heartbeat", type=positive_int("--heartbeat"), default=10,
@@ -272,15 +283,29 @@ def plan_run(args) -> tuple[list, str]:
     from bench.run.worker import checkpoint_root
 
     try:
-        check_resources(grid, args.workers, checkpoint_root(db, args.out))
+        check_resources(grid, args.workers, args.checkpoint_dir or checkpoint_root(db, args.out))
     except (MemoryError, OSError) as exc:
         raise BadInput(str(exc)) from None
     return grid, db
 
 
+def make_executor(args):
+    """The executor of ``--executor`` (Ray: joined here, so an unreachable cluster is bad input, nothing written)."""
+    from bench.run.executors import make_executor as make
+    from bench.run.ray_executor import RayUnavailable
+
+    if args.ray_address and args.executor != "ray":
+        raise BadInput("--ray-address needs --executor ray")
+    if args.checkpoint_dir:
+        writable_dir(args.checkpoint_dir, "--checkpoint-dir")
+    try:
+        return make(args.executor, args.workers, args.ray_address, args.checkpoint_dir)
+    except RayUnavailable as exc:
+        raise BadInput(str(exc)) from None
+
+
 def cmd_run(args, console: Console) -> int:
     from bench.report import leaderboard
-    from bench.run.executors import LocalExecutor
     from bench.run.grid import RunSpec, same_runs_by_config
     from bench.run.leases import live_owner
     from bench.run.progress import LiveView
@@ -297,6 +322,7 @@ def cmd_run(args, console: Console) -> int:
         require_db(db)
         writable_dir(args.out)
         guard_campaign(args.out, args.campaign, db)
+        executor = make_executor(args)
         store = Store(db)
         grid = [RunSpec(r["id"], r["algo"], r["env"], r["seed"], r["config"], r.get("suite"))
                 for r in store.runs(status=("queued", "running", "failed"))]
@@ -304,6 +330,7 @@ def cmd_run(args, console: Console) -> int:
         grid, db_url = plan_run(args)
         writable_dir(args.out)
         guard_campaign(args.out, args.campaign, db_url)
+        executor = make_executor(args)
         store = Store(db_url)
         grid = same_runs_by_config(grid, store.runs())
         for spec in grid:
@@ -312,6 +339,8 @@ def cmd_run(args, console: Console) -> int:
     rows = {r["id"]: r for r in store.runs()}
     finished = [s for s in grid if rows.get(s.run_id, {}).get("status") in ("done", "diverged")]
     held = [s for s in grid if s not in finished and live_owner(rows.get(s.run_id, {}))]
+    if args.executor == "ray":  # a Ray task waits out a held run's lease: its holder may be a dead remote worker
+        held = []
     todo = [s for s in grid if s not in finished and s not in held]
     console.print(f"[bold]{len(grid)} run(s)[/]: {len(todo)} to run, {len(finished)} already finished"
                   + (f", {len(held)} being run by another process" if held else "") + f" (database {store.url})")
@@ -321,8 +350,8 @@ def cmd_run(args, console: Console) -> int:
     results = {}
     if todo:
         with LiveView(len(todo), total_steps, console=console, enabled=not args.no_progress) as view:
-            results = LocalExecutor(args.workers).run(todo, store.url, checkpoint_root(store.url, args.out),
-                                                      view.on_event)
+            root = args.checkpoint_dir or checkpoint_root(store.url, args.out)
+            results = executor.run(todo, store.url, str(root), view.on_event)
     bad = {rid: st for rid, st in results.items() if st not in ("done", "held")}
     done = sum(1 for st in results.values() if st == "done")
     console.print(f"[bold]finished:[/] {done} done, {len(bad)} failed or diverged")
@@ -512,15 +541,16 @@ def _tune(args, console: Console) -> int:
         console.print(f"written: {len(paths)} file(s) in {out_dir}")
         return 0
     plan = _tune_plan(args)
-    from bench.run.executors import LocalExecutor
     from bench.run.storage import Store
+
+    executor = make_executor(args)
 
     store = Store(plan.db)  # a run database that cannot be opened is bad input before the study storage is made
     study = tune.load_or_create(plan)
     have = tune.counts(study)
     console.print(f"[bold]study {plan.study}[/] ({plan.storage}): {sum(have.values())} trial(s) stored "
                   f"{dict(sorted(have.items())) or ''}; runs in {store.url}")
-    made = tune.optimize(plan, study, store, LocalExecutor(plan.workers), echo=console.print)
+    made = tune.optimize(plan, study, store, executor, echo=console.print)
     out_dir = Path(plan.out) / "studies" / plan.study
     paths = report.write(study, out_dir)
     best = report.best_trial(study)

@@ -1,8 +1,8 @@
 """Executors: where the runs of a grid execute.
 
 ``Executor.run(specs, db_url, results_dir, on_event) -> dict[run_id, status]`` is the whole
-interface; the harness (``bench run``) does not care whether runs go to local processes or,
-in a later issue, to a Ray cluster.
+interface; the harness (``bench run``, ``bench tune``) does not care whether runs go to local processes or
+to a Ray cluster (:class:`bench.run.ray_executor.RayExecutor`, ``--executor ray``).
 
 :class:`LocalExecutor` starts one fresh *spawned* process per run, at most ``workers`` at a
 time (each with ``torch.set_num_threads(1)``). A process per run isolates hard crashes: a run
@@ -143,4 +143,16 @@ def _terminate(procs) -> None:
         proc.join(timeout=5)
 
 
-EXECUTORS = {"local": LocalExecutor}
+EXECUTORS = ("local", "ray")
+
+
+def make_executor(kind: str, workers: int, ray_address: str | None = None, checkpoint_dir: str | None = None):
+    """The executor ``bench run --executor KIND`` names (``ray``: :class:`bench.run.ray_executor.RayExecutor`,
+    which joins its cluster here, so an unreachable one is reported before anything runs)."""
+    if kind == "local":
+        return LocalExecutor(workers)
+    from bench.run.ray_executor import RayExecutor
+
+    executor = RayExecutor(ray_address, workers=workers, checkpoint_dir=checkpoint_dir)
+    executor.connect()
+    return executor

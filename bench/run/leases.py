@@ -83,6 +83,22 @@ def claim(store, run_id: str, owner: str, lease_s: float = LEASE_S) -> bool:
     return store._write(lambda conn: conn.execute(stmt).rowcount) == 1
 
 
+def claim_within_lease(store, run_id: str, owner: str, lease_s: float = LEASE_S) -> bool:
+    """:func:`claim`, retried every :data:`BEAT_S` for up to one lease: a holder that died on another host (a
+    killed Ray worker, whose task Ray retries elsewhere) stops beating, and its claim is taken once the lease
+    runs out; a live holder keeps it, and this returns False. Stops early once the run is finished."""
+    import time
+
+    every = max(min(BEAT_S, lease_s / 6), 0.05)
+    deadline = time.monotonic() + lease_s + 2 * every
+    while True:
+        if claim(store, run_id, owner, lease_s):
+            return True
+        if time.monotonic() > deadline or (store.get_run(run_id) or {}).get("status") in ("done", "diverged"):
+            return False
+        time.sleep(every)
+
+
 def beat(store, run_id: str, owner: str) -> bool:
     """Refresh ``owner``'s claim; False if it no longer holds the run."""
     r = runs_table

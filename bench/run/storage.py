@@ -150,6 +150,9 @@ def make_engine(url: str) -> Engine:
         parsed = make_url(url)
     except (ArgumentError, ValueError):
         raise BadDatabaseURL(f"cannot parse database URL {url!r}") from None
+    from bench.run.postgres import with_available_driver
+
+    parsed = with_available_driver(parsed)  # postgresql:// → psycopg 3 when psycopg2 is absent
     backend = parsed.get_backend_name()
     if backend not in SUPPORTED_DIALECTS:
         raise BadDatabaseURL(f"unsupported database {backend!r}; use sqlite:///PATH or postgresql://...")

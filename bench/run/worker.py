@@ -161,21 +161,22 @@ class RunawayGuard:
 
 
 # -- executing one run (inside a worker process) -------------------------------------------------
-def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
+def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_lease: bool = False) -> str:
     """Train one run to completion (or resume it); return its final status.
 
     ``results_dir`` is the checkpoint root (:func:`checkpoint_root`). ``events`` is an optional queue
     receiving ``(run_id, kind, step, total, last_return)`` tuples for the live view (``kind`` "note"
     carries a message in the last slot). Exceptions are caught: the run is marked ``failed`` (or
     ``diverged``) with the message and step, and the grid goes on. A run another live process holds
-    is left alone (status "held").
+    is left alone (status "held"); with ``wait_for_lease`` (Ray tasks) a held run is claimed once its
+    holder's lease runs out (:func:`~bench.run.leases.claim_within_lease`: a dead worker on another host).
     """
     import torch
 
     from algorithms.trainer import Diverged, Trainer
     from bench.measure.compute import ComputeInstrument
     from bench.measure.instruments import InstrumentConfig, OverestimationInstrument
-    from bench.run.leases import ClaimLost, Heartbeat, claim, new_owner, release
+    from bench.run.leases import ClaimLost, Heartbeat, claim, claim_within_lease, new_owner, release
     from bench.run.storage import Store
 
     torch.set_num_threads(1)
@@ -193,7 +194,7 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None) -> str:
         emit("note", step, message)
 
     owner = new_owner()
-    if not claim(store, spec.run_id, owner):
+    if not (claim_within_lease if wait_for_lease else claim)(store, spec.run_id, owner):
         emit("held", int(row.get("step") or 0))
         return "held"
     trainer = None

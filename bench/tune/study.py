@@ -104,6 +104,9 @@ def check_storage(url: str) -> str:
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import ArgumentError
 
+    from bench.run.postgres import resolve
+
+    url = resolve(url)  # postgresql:// → psycopg 3 when psycopg2 is absent
     try:
         dialect = make_url(url).get_backend_name()
     except ArgumentError:
@@ -174,6 +177,9 @@ def open_storage(url: str, heartbeat: int = 10, retries: int = 0):
         return JournalStorage(JournalFileBackend(path))
     from sqlalchemy.engine import make_url
 
+    from bench.run.postgres import resolve
+
+    url = resolve(url)
     parsed = make_url(url)
     kwargs = {}
     if parsed.get_backend_name() == "sqlite":

@@ -1,0 +1,194 @@
+"""The Ray executor: each run of a grid is one Ray task on a cluster (``bench run --executor ray``).
+
+Same interface as :class:`bench.run.executors.LocalExecutor` (``run(specs, db_url, results_dir, on_event,
+stop) -> {run_id: status}``); a task calls the same :func:`bench.run.worker.execute`, so claims, checkpoints,
+resume and failure isolation are the local ones. What Ray adds:
+
+* placement: a task asks for 1 CPU (and ``gpus`` GPUs, 0 by default); ``execute`` trains on one torch
+  thread. ``address`` is an existing cluster (``auto`` or ``host:port``); None starts a local one with
+  ``workers`` CPUs.
+* worker death: Ray re-runs a task whose worker process died (``max_retries``, default 3; exceptions are not
+  retried: ``execute`` records them as a failed run). The retried task claims the run once the dead
+  worker's claim is free (at once on the same host; after one lease elsewhere,
+  :func:`bench.run.leases.claim_within_lease`) and resumes from its last checkpoint, so its metrics continue.
+* paths: every node must see the database and the checkpoint directory (a server URL such as
+  ``postgresql://…`` and a shared folder, ``--checkpoint-dir``); relative SQLite paths and folders are
+  made absolute on the driver.
+* progress: tasks send their events to one small actor (:class:`_Events`), which the driver drains into
+  ``on_event``: the rich live view shows remote runs as it shows local ones.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from bench.run.grid import RunSpec
+
+Event = tuple  # (run_id, kind, step, total, last_return)
+FINAL = ("done", "failed", "diverged", "held")
+PASSED_ENV = ("OVERBENCH_LEASE_S",)
+"""Driver environment variables a task sees too (workers of a ``ray start`` cluster inherit its own)."""
+
+
+def absolute_db_url(url: str) -> str:
+    """A SQLite URL with an absolute file path (a Ray worker's working directory is not the driver's)."""
+    from sqlalchemy.engine import make_url
+
+    from bench.run.storage import sqlite_file
+
+    path = sqlite_file(url)
+    if not path or os.path.isabs(path):
+        return url
+    return make_url(url).set(database=os.path.abspath(path)).render_as_string(hide_password=False)
+
+
+class RayUnavailable(RuntimeError):
+    """Ray is not installed, or the cluster cannot be reached (bad input: one line, exit 2)."""
+
+
+@functools.lru_cache(maxsize=1)
+def _remote_functions():
+    """The task and the event actor, defined on first use (``import ray`` only when Ray is asked for)."""
+    import ray
+
+    @ray.remote
+    class _Events:
+        """Collects task events in order; the driver takes them with :meth:`drain`."""
+
+        def __init__(self):
+            self.items: list = []
+
+        def put(self, event) -> None:
+            self.items.append(event)
+
+        def drain(self) -> list:
+            items, self.items = self.items, []
+            return items
+
+    @ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)
+    def run_task(spec: RunSpec, db_url: str, results_dir: str, events) -> str:
+        from bench.run.worker import execute
+
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        queue = _ActorQueue(events)
+        try:
+            return execute(spec, db_url, results_dir, queue, wait_for_lease=True)
+        finally:
+            queue.flush()
+
+    return _Events, run_task
+
+
+class _ActorQueue:
+    """``put`` for :func:`execute`: fire-and-forget calls to the event actor (one caller's calls stay in
+    order); :meth:`flush` waits for the last one, so the driver sees every event once the task has returned."""
+
+    def __init__(self, actor):
+        self.actor, self.last = actor, None
+
+    def put(self, event) -> None:
+        self.last = self.actor.put.remote(event)
+
+    def flush(self) -> None:
+        import ray
+
+        if self.last is not None:
+            try:
+                ray.get(self.last, timeout=30)
+            except Exception:  # noqa: BLE001, S110 - a lost progress event never fails a run
+                pass
+
+
+class RayExecutor:
+    """Runs each spec as a Ray task; see the module docstring."""
+
+    def __init__(self, address: str | None = None, workers: int | None = None, gpus: float = 0.0,
+                 checkpoint_dir: str | None = None):
+        self.address, self.workers, self.gpus = address, workers, gpus
+        self.checkpoint_dir = checkpoint_dir
+
+    def connect(self) -> None:
+        """Join the cluster at ``address`` (or start a local one); :class:`RayUnavailable` if that fails."""
+        try:
+            import ray
+        except ImportError:
+            raise RayUnavailable("--executor ray needs Ray: pip install 'overbench[ray]' (or 'ray>=2.9')") from None
+        if ray.is_initialized():
+            return
+        env = {k: os.environ[k] for k in PASSED_ENV if k in os.environ}
+        kwargs = {"runtime_env": {"env_vars": env}} if env else {}
+        try:
+            if self.address:
+                ray.init(address=self.address, log_to_driver=False, **kwargs)
+            else:
+                ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False, **kwargs)
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise RayUnavailable(f"cannot join the Ray cluster at {self.address or '(local)'}: {first}") from None
+
+    def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
+            on_event: Callable[[Event], None], stop: Callable[[], bool] | None = None) -> dict[str, str]:
+        """Run ``specs`` as tasks; return ``{run_id: status}`` (``stop`` as in :class:`LocalExecutor`: the
+        tasks still running are cancelled, their runs left to the caller)."""
+        import ray
+
+        from bench.run.storage import Store
+
+        self.connect()
+        _Events, run_task = _remote_functions()
+        db_url = absolute_db_url(db_url)
+        root = str(Path(self.checkpoint_dir or results_dir).absolute())
+        store = Store(db_url)
+        events = _Events.remote()
+        task = run_task.options(num_gpus=self.gpus) if self.gpus else run_task
+        refs = {task.remote(spec, db_url, root, events): spec for spec in specs}
+        statuses: dict[str, str] = {}
+
+        def drain() -> None:
+            for ev in ray.get(events.drain.remote()):
+                if ev[1] not in FINAL:  # the final event comes from the task's result, once
+                    on_event(ev)
+
+        try:
+            while refs:
+                ready, _ = ray.wait(list(refs), num_returns=len(refs), timeout=0.25, fetch_local=False)
+                drain()
+                for ref in ready:
+                    spec = refs.pop(ref)
+                    try:
+                        status = ray.get(ref)
+                    except ray.exceptions.RayError as exc:  # its worker died more than max_retries times
+                        status = self._lost(store, spec.run_id, exc)
+                    statuses[spec.run_id] = status
+                    row = store.get_run(spec.run_id) or {}
+                    on_event((spec.run_id, status, int(row.get("step") or 0), spec.config["total_steps"], None))
+                if stop is not None and stop():
+                    self._cancel(refs)
+                    return statuses
+        except KeyboardInterrupt:
+            self._cancel(refs)
+            raise
+        finally:
+            store.close()
+            ray.kill(events)
+        return statuses
+
+    @staticmethod
+    def _lost(store, run_id: str, exc: BaseException) -> str:
+        row = store.get_run(run_id) or {}
+        status = row.get("status")
+        if status in ("done", "failed", "diverged"):
+            return status
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        store.mark_failed(run_id, f"Ray task lost ({type(exc).__name__}): {first}", step=row.get("step"))
+        return "failed"
+
+    @staticmethod
+    def _cancel(refs: dict) -> None:
+        import ray
+
+        for ref in refs:
+            ray.cancel(ref, force=True)  # kills the worker; its claim goes with it (dead process)

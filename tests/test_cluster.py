@@ -1,0 +1,243 @@
+"""Scale-out (issue 14): runs as Ray tasks on a real local cluster, results in a real PostgreSQL server.
+
+The cluster and the server are session fixtures (tests/clusters.py): started once on loopback, torn down
+after. ``bench`` runs as a subprocess where a process boundary matters (a killed driver, two concurrent
+drivers); the worker-death test drives :class:`RayExecutor` in this process to see every event it delivers.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import signal
+import socket
+import threading
+import time
+from datetime import datetime, timedelta, timezone
+
+import sqlalchemy as sa
+from rich.console import Console
+
+from algorithms import registry
+from algorithms.config import apply_overrides
+from bench.run import leases
+from bench.run.grid import make_grid
+from bench.run.progress import LiveView
+from bench.run.schema import runs_table
+from bench.run.storage import Store
+from tests import clusters
+from tests.test_cli import OVERRIDES, TINY, bench, eval_steps, kill_group, start_bench, wait_for
+
+ray_cluster, postgres = clusters.ray_cluster, clusters.postgres  # the session fixtures
+
+GRID = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg,td3", "--seeds", "2", "--no-progress", "--no-leaderboard"]
+"""The 2 × 2 grid (two algorithms × two seeds) of every test here."""
+
+
+def _done_count(stdout: str) -> int:
+    found = re.search(r"finished: (\d+) done", stdout)
+    assert found, stdout
+    return int(found.group(1))
+
+
+def _pid(owner: str | None) -> int | None:
+    parts = (owner or "").split(":")
+    return int(parts[-2]) if len(parts) >= 3 and parts[-2].isdigit() else None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+# ------------------------------------------------------------------------------------------------ claims
+def test_claim_of_a_dead_remote_holder_is_taken_after_its_lease(tmp_path):
+    """A Ray task retried on another node finds the dead worker's claim (a foreign host: no pid to check);
+    it takes the run once the lease runs out, and never while the holder beats."""
+    store = Store(f"sqlite:///{tmp_path / 'db.sqlite'}")
+    store.upsert_run("r", algo="ddpg", env="Pendulum-v1", seed=0, config={}, total_steps=10)
+    with store.engine.begin() as conn:
+        conn.execute(sa.update(runs_table).where(runs_table.c.id == "r")
+                     .values(owner="elsewhere:123:abcd", heartbeat=datetime.now(timezone.utc)))
+    assert not leases.claim(store, "r", "here:1:x", lease_s=1.0)
+    started = time.monotonic()
+    assert leases.claim_within_lease(store, "r", "here:1:x", lease_s=1.0)
+    assert time.monotonic() - started >= 0.5  # it waited for the lease, it did not steal
+    assert store.get_run("r")["owner"] == "here:1:x"
+
+    live = "elsewhere:456:efgh"
+    with store.engine.begin() as conn:
+        conn.execute(sa.update(runs_table).where(runs_table.c.id == "r")
+                     .values(owner=live, heartbeat=datetime.now(timezone.utc) + timedelta(hours=1)))
+    assert not leases.claim_within_lease(store, "r", "here:2:y", lease_s=0.5)  # a live holder keeps it
+    assert store.get_run("r")["owner"] == live
+    store.close()
+
+
+# ------------------------------------------------------------------------------------------------ Ray
+def test_ray_worker_killed_mid_run_is_retried_from_its_checkpoint(ray_cluster, tmp_path):
+    import ray
+
+    from bench.run.ray_executor import RayExecutor
+
+    store = Store(f"sqlite:///{tmp_path / 'overbench.db'}")
+    cfg = apply_overrides(registry.parse("ddpg").config(), ["total_steps=1500", "eval_every=250", *OVERRIDES])
+    (spec,) = make_grid([("ddpg", cfg)], ["Pendulum-v1"], [0])
+    store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=0, config=spec.config, total_steps=1500)
+    killed: dict = {}
+
+    def kill_the_worker() -> None:  # the run's owner row names the Ray worker process (host:pid:tag)
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            row = store.get_run(spec.run_id) or {}
+            at = eval_steps(store, spec.run_id)
+            if len(at) >= 2 and _pid(row.get("owner")) and row.get("owner", "").startswith(socket.gethostname()):
+                killed.update(pid=_pid(row["owner"]), at=at)
+                os.kill(killed["pid"], signal.SIGKILL)
+                return
+            time.sleep(0.1)
+
+    events: list[tuple] = []
+    screen = io.StringIO()
+    view = LiveView(1, 1500, console=Console(file=screen, width=200), enabled=True)
+
+    def on_event(event) -> None:
+        events.append(event)
+        view.on_event(event)
+
+    killer = threading.Thread(target=kill_the_worker, daemon=True)
+    killer.start()
+    try:
+        with view:
+            statuses = RayExecutor(ray_cluster.address, checkpoint_dir=str(tmp_path / "shared")).run(
+                [spec], store.url, str(tmp_path / "unused"), on_event)
+    finally:
+        ray.shutdown()
+    killer.join(timeout=5)
+    assert killed, "the run's worker was never seen training"
+    assert not _alive(killed["pid"])
+    assert statuses == {spec.run_id: "done"}
+    row = store.get_run(spec.run_id)
+    assert row["status"] == "done" and row["step"] == 1500 and row["owner"] is None
+    assert eval_steps(store, spec.run_id) == list(range(250, 1501, 250))  # continuous: none missing, none twice
+    starts = [ev[2] for ev in events if ev[1] == "start"]
+    assert len(starts) == 2 and starts[0] == 0 and starts[1] >= 250  # the retry resumed from a checkpoint
+    assert starts[1] <= killed["at"][-1]
+    assert not any("restarting from step 0" in e["message"] for e in store.events(spec.run_id))
+    assert {ev[2] for ev in events if ev[1] == "eval"} == set(range(250, 1501, 250))  # progress reached the view
+    assert f"done {spec.run_id}" in " ".join(screen.getvalue().split())
+    assert (tmp_path / "shared" / "runs" / spec.run_id / "checkpoint.pt").is_file()
+    assert store.has_run_stats(spec.run_id)
+    store.close()
+
+
+def test_ray_grid_on_postgres_killed_driver_restarted_beside_a_second_bench_run(ray_cluster, postgres, tmp_path):
+    """The 2 × 2 grid as Ray tasks with its results in PostgreSQL. The driver is SIGKILLed mid-grid; the same
+    command, run again, and a second ``bench run`` of the same grid (local executor) started at the same
+    moment on the same server finish what is left between them: every run done by exactly one process,
+    none of the killed driver's work lost or redone, no metrics row lost or doubled."""
+    db = postgres.new_database()
+    shared = ["--db", db, "--checkpoint-dir", str(tmp_path / "shared"), "--out", str(tmp_path / "res"),
+              "--steps", "1200", "--eval-every", "200", "--set", *OVERRIDES]
+    cmd = [*GRID, "--workers", "2", "--executor", "ray", "--ray-address", ray_cluster.address, *shared]
+    store = Store(db)
+    evaluations = sa.select(sa.func.count()).select_from(sa.table("metrics", sa.column("name"))).where(
+        sa.column("name") == "eval_return")
+
+    def evaluated() -> int:
+        with store.engine.connect() as conn:
+            return int(conn.execute(evaluations).scalar_one())
+
+    proc = start_bench(tmp_path, *cmd)
+    try:
+        wait_for(lambda: len(store.runs()) == 4 and evaluated() >= 3, 240, proc, "three evaluations")
+        workers = {p for p in (_pid(r["owner"]) for r in store.runs()) if p}
+    finally:
+        kill_group(proc)
+    wait_for(lambda: not any(_alive(p) for p in workers), 60, what="Ray to stop the killed driver's tasks")
+    before = {r["id"]: r["finished"] for r in store.runs() if r["status"] == "done"}
+    assert len(before) < 4
+
+    procs = [start_bench(tmp_path, *cmd), start_bench(tmp_path, *GRID, "--workers", "1", *shared)]
+    outs = []
+    for p in procs:
+        try:
+            out, err = p.communicate(timeout=400)
+        finally:
+            kill_group(p)
+        assert p.returncode == 0, out + err
+        outs.append(out)
+    assert f"{len(before)} already finished" in outs[0]
+    assert sum(_done_count(out) for out in outs) == 4 - len(before)  # none done twice, none left out
+    runs = store.runs()
+    assert len(runs) == 4 and all(r["status"] == "done" and r["step"] == 1200 and r["owner"] is None for r in runs)
+    m = sa.table("metrics", sa.column("run_id"), sa.column("step"))
+    for row in runs:
+        assert eval_steps(store, row["id"]) == [200, 400, 600, 800, 1000, 1200], row["id"]
+        per_step = sa.select(m.c.step, sa.func.count()).where(m.c.run_id == row["id"]).group_by(m.c.step)
+        with store.engine.connect() as conn:
+            counts = dict(conn.execute(per_step).all())
+        assert len(set(counts.values())) == 1, counts  # every metric at every evaluation, once
+        assert store.has_run_stats(row["id"])
+        assert row["checkpoint"].startswith(str(tmp_path / "shared"))
+    assert {r["id"]: r["finished"] for r in runs if r["id"] in before} == before  # not run again
+    assert not [e for e in store.events() if "took it over" in e["message"]]
+    store.close()
+
+
+def test_tune_on_ray_with_postgres_storage_resumes(ray_cluster, postgres, tmp_path):
+    """``bench tune --executor ray`` with a bare ``postgresql://`` storage (psycopg 3 is picked): a second
+    command with more trials continues the stored study."""
+    import optuna
+
+    storage = postgres.new_database().replace("postgresql+psycopg://", "postgresql://")
+    argv = ["tune", "--env", "Pendulum-v1", "--algo", "ddpg", "--n", "1:4", "--steps", "200", "--eval-every", "100",
+            "--seeds", "2", "--workers", "2", "--heartbeat", "1", "--storage", storage, "--study", "pg",
+            "--executor", "ray", "--ray-address", ray_cluster.address, "--checkpoint-dir", str(tmp_path / "shared"),
+            "--out", str(tmp_path / "res"), "--set", "start_steps=100", "update_after=100", "update_every=50",
+            "eval_episodes=1", "instrument_every=0"]
+    first = bench(tmp_path, *argv, "--trials", "1", timeout=300)
+    assert first.returncode == 0, first.stdout + first.stderr
+    (t0,) = optuna.load_study(study_name="pg", storage=storage).trials
+    assert t0.state.name == "COMPLETE" and len(t0.user_attrs["seed_values"]) == 2
+
+    again = bench(tmp_path, *argv, "--trials", "2", timeout=300)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "1 trial(s) stored" in again.stdout
+    trials = optuna.load_study(study_name="pg", storage=storage).trials
+    assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE"]
+    assert trials[0].value == t0.value and trials[0].params == t0.params  # the stored trial is kept as it was
+    store = Store(storage)  # the trials' runs are in the same server, linked to their trials
+    assert {r["trial"] for r in store.trial_runs("pg")} == {0, 1}
+    assert all(store.get_run(r["run_id"])["status"] == "done" for r in store.trial_runs("pg"))
+    store.close()
+
+
+# ------------------------------------------------------------------------------------------------ inputs
+def test_ray_address_without_ray_executor_is_bad_input(tmp_path, capsys):
+    from bench.cli import main
+
+    assert main([*GRID, "--ray-address", "127.0.0.1:1", "--out", str(tmp_path / "res"), *TINY]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bench: error:") and "--executor ray" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "res").exists()
+
+
+def test_bare_postgresql_url_uses_the_installed_driver():
+    from sqlalchemy.engine import make_url
+
+    from bench.run.postgres import resolve, with_available_driver
+
+    url = "postgresql://u:p@h:5/db"
+    try:
+        import psycopg2  # noqa: F401
+        want = "postgresql"
+    except ImportError:
+        want = "postgresql+psycopg"
+    assert make_url(resolve(url)).drivername == want
+    assert with_available_driver(make_url("postgresql+pg8000://h/db")).drivername == "postgresql+pg8000"
+    assert resolve("sqlite:///x.db") == "sqlite:///x.db"
