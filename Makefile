@@ -1,10 +1,11 @@
 # overbench — the two set-up commands.
 #   make run   creates .venv (if missing), installs, runs a short real pybullet benchmark, prints its leaderboard
-#   make test  same venv, whole test suite
+#   make test  same venv plus the cluster extras (Ray, psycopg: tests/test_cluster.py), whole test suite
 VENV    ?= .venv
 PYTHON  ?= python3
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.overbench-installed
+TEST_STAMP := $(VENV)/.overbench-test-extras
 # pip prints one "Location ... is ignored" warning per package on some machines; keep installs quiet.
 PIP     := $(PY) -m pip --disable-pip-version-check -q
 
@@ -31,7 +32,16 @@ run: $(STAMP)
 		--eval-every 2500 --out $(QUICK_OUT) \
 		--set start_steps=1000 update_after=1000 eval_episodes=3
 
-test: $(STAMP)
+# The cluster tests need Ray and a PostgreSQL driver (extras ray, postgres); `make run` stays without them.
+# torch is installed already (above), so pip keeps it. The PostgreSQL server (initdb, pg_ctl) is the system's.
+$(TEST_STAMP): $(STAMP) pyproject.toml
+	@echo "installing the test extras (ray, psycopg) ..."
+	@$(PIP) install -e ".[dev,ray,postgres]" 2>&1 | grep -v "is ignored" || true
+	@$(PY) -W ignore -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
+	@$(PY) -c "import ray, psycopg" 2>/dev/null || (echo "install of the test extras failed: see above"; exit 1)
+	@touch $(TEST_STAMP)
+
+test: $(TEST_STAMP)
 	@$(VENV)/bin/python -m pytest tests
 
 # The committed campaign (results/campaign/, DESIGN §5): only this target adds runs there.

@@ -176,12 +176,14 @@ def test_ray_grid_on_postgres_killed_driver_restarted_beside_a_second_bench_run(
     runs = store.runs()
     assert len(runs) == 4 and all(r["status"] == "done" and r["step"] == 1200 and r["owner"] is None for r in runs)
     m = sa.table("metrics", sa.column("run_id"), sa.column("step"))
+    shape: dict[str, dict] = {}
     for row in runs:
         assert eval_steps(store, row["id"]) == [200, 400, 600, 800, 1000, 1200], row["id"]
         per_step = sa.select(m.c.step, sa.func.count()).where(m.c.run_id == row["id"]).group_by(m.c.step)
         with store.engine.connect() as conn:
             counts = dict(conn.execute(per_step).all())
-        assert len(set(counts.values())) == 1, counts  # every metric at every evaluation, once
+        assert len({counts[s] for s in (200, 400, 600, 800, 1000)}) == 1, counts  # the same metrics each time
+        assert shape.setdefault(row["algo"], counts) == counts  # and the same rows as its other seed: none lost
         assert store.has_run_stats(row["id"])
         assert row["checkpoint"].startswith(str(tmp_path / "shared"))
     assert {r["id"]: r["finished"] for r in runs if r["id"] in before} == before  # not run again

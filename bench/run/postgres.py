@@ -1,8 +1,8 @@
 """PostgreSQL as the shared database of a cluster: which driver a bare ``postgresql://`` URL uses.
 
-SQLAlchemy maps ``postgresql://`` to psycopg2; overbench's documented driver is psycopg 3
-(``pip install 'psycopg[binary]'``, ``postgresql+psycopg://``). A bare URL uses psycopg 3 when psycopg2 is
-not installed, so ``--db postgresql://…`` and ``--storage postgresql://…`` work with either driver. Nothing
+SQLAlchemy 2.0 maps ``postgresql://`` to psycopg2 (2.1 to psycopg 3); overbench's driver is psycopg 3 (the
+``postgres`` extra: ``pip install 'overbench[postgres]'``). A bare URL uses psycopg 3 when psycopg2 is not
+installed, so ``--db postgresql://…`` and ``--storage postgresql://…`` work with either SQLAlchemy and driver. Nothing
 else about PostgreSQL is special: the schema (:mod:`bench.run.schema`) and every write
 (:meth:`bench.run.storage.Store._write`, one transaction each; :func:`bench.run.leases.claim`, one
 ``UPDATE … WHERE`` that PostgreSQL re-checks on the locked row) are the same SQL as on SQLite.
