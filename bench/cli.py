@@ -289,13 +289,17 @@ def plan_run(args) -> tuple[list, str]:
     return grid, db
 
 
+def check_executor_flags(args) -> None:
+    if args.ray_address and args.executor != "ray":
+        raise BadInput("--ray-address needs --executor ray")
+
+
 def make_executor(args):
     """The executor of ``--executor`` (Ray: joined here, so an unreachable cluster is bad input, nothing written)."""
     from bench.run.executors import make_executor as make
     from bench.run.ray_executor import RayUnavailable
 
-    if args.ray_address and args.executor != "ray":
-        raise BadInput("--ray-address needs --executor ray")
+    check_executor_flags(args)
     if args.checkpoint_dir:
         writable_dir(args.checkpoint_dir, "--checkpoint-dir")
     try:
@@ -312,6 +316,7 @@ def cmd_run(args, console: Console) -> int:
     from bench.run.storage import Store
     from bench.run.worker import checkpoint_root
 
+    check_executor_flags(args)
     if args.resume and not (args.suite or args.envs or args.algos):
         given = [flag for flag, value in (("--steps", args.steps), ("--eval-every", args.eval_every),
                                           ("--set", args.set), ("--seeds", args.seeds)) if value]

@@ -96,6 +96,20 @@ def ray_cluster():
         shutil.rmtree(temp, ignore_errors=True)
 
 
+@pytest.fixture(scope="session")
+def ray_here(ray_cluster):
+    """This test process joined to :func:`ray_cluster` as a driver, for the whole session: the tests that call
+    :class:`RayExecutor` or ``bench.cli.main`` in-process share one Ray job, so its worker processes (torch
+    imported) are started once, not once per test."""
+    import ray
+
+    ray.init(address=ray_cluster.address, log_to_driver=False)
+    try:
+        yield ray_cluster
+    finally:
+        ray.shutdown()
+
+
 # ------------------------------------------------------------------------------------------------ PostgreSQL
 def _pg_binary(name: str) -> str | None:
     found = shutil.which(name)

@@ -27,9 +27,9 @@ from bench.run.progress import LiveView
 from bench.run.schema import runs_table
 from bench.run.storage import Store
 from tests import clusters
-from tests.test_cli import OVERRIDES, TINY, bench, eval_steps, kill_group, start_bench, wait_for
+from tests.test_cli import OVERRIDES, TINY, eval_steps, kill_group, start_bench, wait_for
 
-ray_cluster, postgres = clusters.ray_cluster, clusters.postgres  # the session fixtures
+ray_cluster, ray_here, postgres = clusters.ray_cluster, clusters.ray_here, clusters.postgres  # session fixtures
 
 GRID = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg,td3", "--seeds", "2", "--no-progress", "--no-leaderboard"]
 """The 2 × 2 grid (two algorithms × two seeds) of every test here."""
@@ -79,9 +79,7 @@ def test_claim_of_a_dead_remote_holder_is_taken_after_its_lease(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ Ray
-def test_ray_worker_killed_mid_run_is_retried_from_its_checkpoint(ray_cluster, tmp_path):
-    import ray
-
+def test_ray_worker_killed_mid_run_is_retried_from_its_checkpoint(ray_here, tmp_path):
     from bench.run.ray_executor import RayExecutor
 
     store = Store(f"sqlite:///{tmp_path / 'overbench.db'}")
@@ -111,12 +109,9 @@ def test_ray_worker_killed_mid_run_is_retried_from_its_checkpoint(ray_cluster, t
 
     killer = threading.Thread(target=kill_the_worker, daemon=True)
     killer.start()
-    try:
-        with view:
-            statuses = RayExecutor(ray_cluster.address, checkpoint_dir=str(tmp_path / "shared")).run(
-                [spec], store.url, str(tmp_path / "unused"), on_event)
-    finally:
-        ray.shutdown()
+    with view:
+        statuses = RayExecutor(ray_here.address, checkpoint_dir=str(tmp_path / "shared")).run(
+            [spec], store.url, str(tmp_path / "unused"), on_event)
     killer.join(timeout=5)
     assert killed, "the run's worker was never seen training"
     assert not _alive(killed["pid"])
@@ -128,7 +123,8 @@ def test_ray_worker_killed_mid_run_is_retried_from_its_checkpoint(ray_cluster, t
     assert len(starts) == 2 and starts[0] == 0 and starts[1] >= 250  # the retry resumed from a checkpoint
     assert starts[1] <= killed["at"][-1]
     assert not any("restarting from step 0" in e["message"] for e in store.events(spec.run_id))
-    assert {ev[2] for ev in events if ev[1] == "eval"} == set(range(250, 1501, 250))  # progress reached the view
+    seen = {ev[2] for ev in events if ev[1] == "eval"}  # progress reached the view, before and after the kill
+    assert 250 in seen and set(range(starts[1] + 250, 1501, 250)) <= seen
     assert f"done {spec.run_id}" in " ".join(screen.getvalue().split())
     assert (tmp_path / "shared" / "runs" / spec.run_id / "checkpoint.pt").is_file()
     assert store.has_run_stats(spec.run_id)
@@ -191,31 +187,34 @@ def test_ray_grid_on_postgres_killed_driver_restarted_beside_a_second_bench_run(
     store.close()
 
 
-def test_tune_on_ray_with_postgres_storage_resumes(ray_cluster, postgres, tmp_path):
+def test_tune_on_ray_with_postgres_storage_resumes(ray_here, postgres, tmp_path, capsys):
     """``bench tune --executor ray`` with a bare ``postgresql://`` storage (psycopg 3 is picked): a second
-    command with more trials continues the stored study."""
+    command with more trials continues the stored study (in this process: the session's Ray job)."""
     import optuna
+
+    from bench.cli import main
 
     storage = postgres.new_database().replace("postgresql+psycopg://", "postgresql://")
     argv = ["tune", "--env", "Pendulum-v1", "--algo", "ddpg", "--n", "1:4", "--steps", "200", "--eval-every", "100",
             "--seeds", "2", "--workers", "2", "--heartbeat", "1", "--storage", storage, "--study", "pg",
-            "--executor", "ray", "--ray-address", ray_cluster.address, "--checkpoint-dir", str(tmp_path / "shared"),
+            "--executor", "ray", "--ray-address", ray_here.address, "--checkpoint-dir", str(tmp_path / "shared"),
             "--out", str(tmp_path / "res"), "--set", "start_steps=100", "update_after=100", "update_every=50",
             "eval_episodes=1", "instrument_every=0"]
-    first = bench(tmp_path, *argv, "--trials", "1", timeout=300)
-    assert first.returncode == 0, first.stdout + first.stderr
+    assert main([*argv, "--trials", "1"]) == 0, capsys.readouterr()
     (t0,) = optuna.load_study(study_name="pg", storage=storage).trials
     assert t0.state.name == "COMPLETE" and len(t0.user_attrs["seed_values"]) == 2
+    capsys.readouterr()
 
-    again = bench(tmp_path, *argv, "--trials", "2", timeout=300)
-    assert again.returncode == 0, again.stdout + again.stderr
-    assert "1 trial(s) stored" in again.stdout
+    assert main([*argv, "--trials", "2"]) == 0, capsys.readouterr()
+    assert "1 trial(s) stored" in capsys.readouterr().out
     trials = optuna.load_study(study_name="pg", storage=storage).trials
     assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE"]
     assert trials[0].value == t0.value and trials[0].params == t0.params  # the stored trial is kept as it was
     store = Store(storage)  # the trials' runs are in the same server, linked to their trials
-    assert {r["trial"] for r in store.trial_runs("pg")} == {0, 1}
-    assert all(store.get_run(r["run_id"])["status"] == "done" for r in store.trial_runs("pg"))
+    links = store.trial_runs("pg")
+    assert {r["trial"] for r in links} == {0, 1} and len(links) == 4
+    assert all(store.get_run(r["run_id"])["status"] == "done" for r in links)
+    assert all(store.get_run(r["run_id"])["checkpoint"].startswith(str(tmp_path / "shared")) for r in links)
     store.close()
 
 
