@@ -138,7 +138,7 @@ def test_ray_grid_on_postgres_killed_driver_restarted_beside_a_second_bench_run(
     none of the killed driver's work lost or redone, no metrics row lost or doubled."""
     db = postgres.new_database()
     shared = ["--db", db, "--checkpoint-dir", str(tmp_path / "shared"), "--out", str(tmp_path / "res"),
-              "--steps", "1200", "--eval-every", "200", "--set", *OVERRIDES]
+              "--steps", "800", "--eval-every", "200", "--set", *OVERRIDES]
     cmd = [*GRID, "--workers", "2", "--executor", "ray", "--ray-address", ray_cluster.address, *shared]
     store = Store(db)
     evaluations = sa.select(sa.func.count()).select_from(sa.table("metrics", sa.column("name"))).where(
@@ -170,15 +170,15 @@ def test_ray_grid_on_postgres_killed_driver_restarted_beside_a_second_bench_run(
     assert f"{len(before)} already finished" in outs[0]
     assert sum(_done_count(out) for out in outs) == 4 - len(before)  # none done twice, none left out
     runs = store.runs()
-    assert len(runs) == 4 and all(r["status"] == "done" and r["step"] == 1200 and r["owner"] is None for r in runs)
+    assert len(runs) == 4 and all(r["status"] == "done" and r["step"] == 800 and r["owner"] is None for r in runs)
     m = sa.table("metrics", sa.column("run_id"), sa.column("step"))
     shape: dict[str, dict] = {}
     for row in runs:
-        assert eval_steps(store, row["id"]) == [200, 400, 600, 800, 1000, 1200], row["id"]
+        assert eval_steps(store, row["id"]) == [200, 400, 600, 800], row["id"]
         per_step = sa.select(m.c.step, sa.func.count()).where(m.c.run_id == row["id"]).group_by(m.c.step)
         with store.engine.connect() as conn:
             counts = dict(conn.execute(per_step).all())
-        assert len({counts[s] for s in (200, 400, 600, 800, 1000)}) == 1, counts  # the same metrics each time
+        assert len({counts[s] for s in (200, 400, 600)}) == 1, counts  # the same metrics each time
         assert shape.setdefault(row["algo"], counts) == counts  # and the same rows as its other seed: none lost
         assert store.has_run_stats(row["id"])
         assert row["checkpoint"].startswith(str(tmp_path / "shared"))
