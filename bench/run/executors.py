@@ -68,8 +68,9 @@ def _worker(spec: RunSpec, db_url: str, results_dir: str, events, parent: int) -
 class LocalExecutor:
     """Runs on this machine, ``workers`` processes at a time."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, checkpoint_dir: str | None = None):
         self.workers = max(1, workers)
+        self.checkpoint_dir = checkpoint_dir  # replaces the caller's ``results_dir`` (``--checkpoint-dir``)
         self.ctx = mp.get_context("spawn")
 
     def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
@@ -83,6 +84,7 @@ class LocalExecutor:
         from bench.run.storage import Store
 
         store = Store(db_url)
+        results_dir = self.checkpoint_dir or results_dir
         events = self.ctx.Queue()
         pending = list(specs)
         active: dict[str, mp.Process] = {}
@@ -150,7 +152,7 @@ def make_executor(kind: str, workers: int, ray_address: str | None = None, check
     """The executor ``bench run --executor KIND`` names (``ray``: :class:`bench.run.ray_executor.RayExecutor`,
     which joins its cluster here, so an unreachable one is reported before anything runs)."""
     if kind == "local":
-        return LocalExecutor(workers)
+        return LocalExecutor(workers, checkpoint_dir)
     from bench.run.ray_executor import RayExecutor
 
     executor = RayExecutor(ray_address, workers=workers, checkpoint_dir=checkpoint_dir)
