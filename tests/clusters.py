@@ -1,6 +1,7 @@
 """Real servers for the cluster tests (tests/test_cluster.py): a local Ray cluster and a PostgreSQL server.
 
-Both are started once per test session on loopback (free ports, temporary directories) and torn down after:
+Both are started once per module that uses them (only tests/test_cluster.py) on loopback (free ports,
+temporary directories) and torn down when it ends, so nothing of them runs beside the rest of the suite:
 ``ray start --head`` in its own process group (stopped by signalling that group, so no other Ray on the
 machine is touched) and ``initdb`` + ``pg_ctl`` on a temporary data directory (run as user ``postgres`` when
 the tests run as root, as PostgreSQL refuses root). A test is skipped only where the platform cannot
@@ -62,7 +63,7 @@ class RayCluster:
         self.address, self.pgid, self.temp = address, pgid, temp
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def ray_cluster():
     if importlib.util.find_spec("ray") is None:
         pytest.skip("Ray is not installed (pip install 'overbench[ray]'; `make test` installs it)")
@@ -96,9 +97,9 @@ def ray_cluster():
         shutil.rmtree(temp, ignore_errors=True)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def ray_here(ray_cluster):
-    """This test process joined to :func:`ray_cluster` as a driver, for the whole session: the tests that call
+    """This test process joined to :func:`ray_cluster` as a driver, for the whole module: the tests that call
     :class:`RayExecutor` or ``bench.cli.main`` in-process share one Ray job, so its worker processes (torch
     imported) are started once, not once per test."""
     import ray
@@ -137,7 +138,7 @@ class PostgresServer:
         return self.url(name)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def postgres():
     initdb, pg_ctl = _pg_binary("initdb"), _pg_binary("pg_ctl")
     if not (initdb and pg_ctl):

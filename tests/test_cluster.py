@@ -1,6 +1,6 @@
 """Scale-out (issue 14): runs as Ray tasks on a real local cluster, results in a real PostgreSQL server.
 
-The cluster and the server are session fixtures (tests/clusters.py): started once on loopback, torn down
+The cluster and the server are module fixtures (tests/clusters.py): started once on loopback, torn down
 after. ``bench`` runs as a subprocess where a process boundary matters (a killed driver, two concurrent
 drivers); the worker-death test drives :class:`RayExecutor` in this process to see every event it delivers.
 """
@@ -29,7 +29,7 @@ from bench.run.storage import Store
 from tests import clusters
 from tests.test_cli import OVERRIDES, TINY, eval_steps, kill_group, start_bench, wait_for
 
-ray_cluster, ray_here, postgres = clusters.ray_cluster, clusters.ray_here, clusters.postgres  # session fixtures
+ray_cluster, ray_here, postgres = clusters.ray_cluster, clusters.ray_here, clusters.postgres  # module fixtures
 
 GRID = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg,td3", "--seeds", "2", "--no-progress", "--no-leaderboard"]
 """The 2 × 2 grid (two algorithms × two seeds) of every test here."""
