@@ -200,6 +200,12 @@ class Config:
             (self.model_lr > 0 and self.model_batch_size >= 1, "model_lr and model_batch_size must be > 0"),
             (min(self.model_updates_per_step, self.model_warmup) >= 0,
              "model_updates_per_step and model_warmup must be >= 0"),
+            (self.expansion == "none" or (self.critic_target == "min" and self.quantiles == 0),
+             "model-based expansion bootstraps from the critics' min: it takes neither quantile critics nor "
+             "another critic_target"),
+            (self.expansion != "steve" or self.critics >= 2,
+             "steve needs critics >= 2 (its target-critic ensemble: with one critic T^0 has no variance and "
+             "takes all the weight)"),
         ]
         for ok, message in checks:
             if not ok:
@@ -215,6 +221,12 @@ class Config:
                 f"update_every × updates_per_step = {self.update_every} × {self.updates_per_step:g} = "
                 f"{per_block:g} updates per block; it must be a whole number >= 1 "
                 f"(e.g. update_every={max(2, self.update_every)} with updates_per_step=0.5)")
+        if self.expansion != "none":
+            model_block = self.update_every * self.model_updates_per_step
+            if model_block < 1 or abs(model_block - round(model_block)) > 1e-9:
+                raise ConfigError(
+                    f"update_every × model_updates_per_step = {self.update_every} × {self.model_updates_per_step:g}"
+                    f" = {model_block:g} model updates per block; it must be a whole number >= 1")
         first = max(self.update_after, 1)
         blocks = self.total_steps // self.update_every - (first - 1) // self.update_every
         if blocks < 1:

@@ -11,7 +11,6 @@ import io
 import os
 import re
 import signal
-import socket
 import threading
 import time
 from datetime import datetime, timedelta, timezone
@@ -93,7 +92,7 @@ def test_ray_worker_killed_mid_run_is_retried_from_its_checkpoint(ray_here, tmp_
         while time.monotonic() < deadline:
             row = store.get_run(spec.run_id) or {}
             at = eval_steps(store, spec.run_id)
-            if len(at) >= 2 and _pid(row.get("owner")) and row.get("owner", "").startswith(socket.gethostname()):
+            if len(at) >= 2 and _pid(row.get("owner")) and row.get("owner", "").startswith(leases.host_id()):
                 killed.update(pid=_pid(row["owner"]), at=at)
                 os.kill(killed["pid"], signal.SIGKILL)
                 return

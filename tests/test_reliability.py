@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 import random
 import signal
-import socket
 import time
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -86,7 +85,7 @@ def test_a_claim_is_exclusive_until_released_or_expired(store):
 
 def test_a_dead_process_of_this_host_frees_its_claim_at_once(store):
     spec = _spec(store)
-    dead = f"{socket.gethostname()}:{2**22 + 12345}:deadbeef"  # beyond pid_max: no such process
+    dead = f"{leases.host_id()}:{2**22 + 12345}:deadbeef"  # beyond pid_max: no such process
     assert leases.claim(store, spec.run_id, dead)
     assert leases.live_owner(store.get_run(spec.run_id)) is None
     assert leases.claim(store, spec.run_id, leases.new_owner())

@@ -14,6 +14,7 @@ import optuna
 import pytest
 
 from bench.cli import main
+from bench.run.leases import host_id
 from bench.run.storage import Store
 from bench.tune import study as tune
 from bench.tune.space import BadTuneInput, Space, parse_n
@@ -256,13 +257,12 @@ def _stub_plan(tmp_path, trials: int, **kw) -> tune.Plan:
 def test_a_dead_owners_trial_is_failed_and_retried_at_once(tmp_path):
     """A RUNNING trial whose owner (host:pid) is a dead process of this host is failed when the study opens,
     without waiting for the heartbeat's grace period, retried with --retry-failed and counted as STALE."""
-    import socket
 
     plan = _stub_plan(tmp_path, trials=1, retries=1, heartbeat=60)
     study = tune.load_or_create(plan)
     killed = study.ask({"n": optuna.distributions.IntDistribution(1, 16),
                         "mix": optuna.distributions.CategoricalDistribution(["fixed", "avg"])})
-    study._storage.set_trial_system_attr(killed._trial_id, tune.OWNER_ATTR, f"{socket.gethostname()}:{_dead_pid()}")
+    study._storage.set_trial_system_attr(killed._trial_id, tune.OWNER_ATTR, f"{host_id()}:{_dead_pid()}")
     alive = study.ask()  # a live owner (this process) is left alone
     study._storage.set_trial_system_attr(alive._trial_id, tune.OWNER_ATTR, tune.this_owner())
     store = Store(plan.storage)

@@ -33,9 +33,25 @@ class ClaimLost(RuntimeError):
     """Another process took over this run (our lease expired): stop without writing."""
 
 
+def host_id() -> str:
+    """This machine as claims name it: ``hostname/<boot id>-<pid namespace>``. The hostname alone is not
+    enough — containers with the host's network and VMs cloned from one image share it — so a claim is
+    only judged dead "here" (its pid gone) when the kernel boot and the pid namespace match too."""
+    try:
+        with open("/proc/sys/kernel/random/boot_id") as f:
+            boot = f.read().strip()[:8]
+    except OSError:
+        boot = "noboot"
+    try:
+        ns = str(os.stat("/proc/self/ns/pid").st_ino)
+    except OSError:
+        ns = "nons"
+    return f"{socket.gethostname()}/{boot}-{ns}"
+
+
 def new_owner() -> str:
-    """``host:pid:random`` — unique per worker process and readable in the runs table."""
-    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+    """``host_id:pid:random`` — unique per worker process and readable in the runs table."""
+    return f"{host_id()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
 
 
 def _now() -> datetime:
@@ -43,14 +59,15 @@ def _now() -> datetime:
 
 
 def dead_here(owner: str | None) -> bool:
-    """True if ``owner`` (``host:pid`` or ``host:pid:tag``) was a process on this host that no longer exists
+    """True if ``owner`` (``host:pid`` or ``host:pid:tag``, host as :func:`host_id`) was a process on this
+    machine (same boot, same pid namespace) that no longer exists
     (its claim can go at once, without waiting for the lease: a SIGKILLed ``bench run`` re-run at once
     continues its runs; ``bench tune`` fails a killed trial the same way)."""
     if not isinstance(owner, str) or ":" not in owner:
         return False
     parts = owner.split(":")
     host, pid = ":".join(parts[:-2] or parts[:-1]), parts[-2] if len(parts) > 2 else parts[-1]
-    if host != socket.gethostname() or not pid.isdigit():
+    if host != host_id() or not pid.isdigit():
         return False
     try:
         os.kill(int(pid), 0)

@@ -118,11 +118,13 @@ class RayExecutor:
             raise RayUnavailable("--executor ray needs Ray: pip install 'overbench[ray]' (or 'ray>=2.9')") from None
         if ray.is_initialized():
             return
+        if self.address and self.address != "auto":
+            _probe(self.address)  # ray.init retries an unreachable address for minutes
         env = {k: os.environ[k] for k in PASSED_ENV if k in os.environ}
         kwargs = {"runtime_env": {"env_vars": env}} if env else {}
         try:
             if self.address:
-                ray.init(address=self.address, log_to_driver=False, **kwargs)
+                ray.init(address=self.address, log_to_driver=False, logging_level="ERROR", **kwargs)
             else:
                 ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False, **kwargs)
         except (ConnectionError, ValueError, RuntimeError) as exc:
@@ -192,3 +194,17 @@ class RayExecutor:
 
         for ref in refs:
             ray.cancel(ref, force=True)  # kills the worker; its claim goes with it (dead process)
+
+
+def _probe(address: str, timeout_s: float = 5.0) -> None:
+    """:class:`RayUnavailable` unless ``host:port`` accepts a TCP connection within ``timeout_s``."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise RayUnavailable(f"--ray-address {address!r}: expected host:port or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise RayUnavailable(f"cannot join the Ray cluster at {address}: nothing answers there ({exc.strerror or exc})"
+                             ) from None

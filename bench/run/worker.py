@@ -193,6 +193,11 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
         store.log_event(spec.run_id, message)
         emit("note", step, message)
 
+    if not row:  # the driver registers every run first: this worker sees another database
+        emit("note", 0, f"run {spec.run_id} is not in the database this worker opened ({_safe_url(store.url)}) "
+                        "(is --db a server every node reaches? a SQLite path is local to each machine)")
+        emit("failed", 0)
+        return "failed"
     owner = new_owner()
     if not (claim_within_lease if wait_for_lease else claim)(store, spec.run_id, owner):
         emit("held", int(row.get("step") or 0))
@@ -264,3 +269,13 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
         instrument.close()
         if trainer is not None:
             trainer.close()
+
+
+def _safe_url(url: str) -> str:
+    """A database URL for messages, without its password."""
+    try:
+        import sqlalchemy as sa
+
+        return sa.engine.make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - only for a message
+        return "?"

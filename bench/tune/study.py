@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import socket
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -206,7 +205,9 @@ OWNER_ATTR = "owner"
 
 
 def this_owner() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
+    from bench.run.leases import host_id
+
+    return f"{host_id()}:{os.getpid()}"
 
 
 def dead_owner(owner: str | None) -> bool:
