@@ -32,6 +32,8 @@ def captured(opt):
 
 
 CASES = [("redq", "critics=4", "target_subset=2"), ("tqc", "critics=3", "quantiles=5", "drop_quantiles=1"),
+         ("tqc", "critics=3", "quantiles=5", "drop_quantiles=1", "actor_critic_reduction=min"),
+         ("tqc", "critics=3", "quantiles=5", "drop_quantiles=1", "actor_critic_reduction=first"),
          ("sac", "actor_critic_reduction=mean"), ("ddpg", "critics=3", "actor_critic_reduction=min"),
          ("td3", "actor_critic_reduction=mean")]
 
@@ -51,7 +53,9 @@ def test_ensemble_steps_equal_autograd(case):
         loss = quantile_huber_loss(learner.critics.quantiles_of(obs, act), target)
     else:
         loss = (learner.critics(obs, act) - target).square().mean(dim=1).sum()
-    for got, want in zip(critic_grads[0], torch.autograd.grad(loss, params)):
+    want_grads = torch.autograd.grad(loss, params)
+    assert len(critic_grads[0]) == len(want_grads)
+    for got, want in zip(critic_grads[0], want_grads):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
 
     actor_grads = captured(learner.policy.opt)
@@ -67,5 +71,7 @@ def test_ensemble_steps_equal_autograd(case):
         loss = (learner.policy.alpha * logp - learner.critics.actor_value(obs, a)).mean()
     else:
         loss = -learner.critics.actor_value(obs, learner.policy.actor(obs)).mean()
-    for got, want in zip(actor_grads[0], torch.autograd.grad(loss, learner.policy.opt.params)):
+    want_grads = torch.autograd.grad(loss, learner.policy.opt.params)
+    assert len(actor_grads[0]) == len(want_grads)
+    for got, want in zip(actor_grads[0], want_grads):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
