@@ -16,8 +16,11 @@ from algorithms.registry import parse
 from algorithms.trainer import Trainer
 
 THRESHOLD = -400.0
-OVERRIDES = ["total_steps=15000", "start_steps=1000", "update_after=1000", "eval_every=2500",
-             "eval_episodes=5", "diag_every=0"]
+OVERRIDES = ["total_steps=15000", "start_steps=1000", "update_after=1000", "eval_every=500",
+             "eval_episodes=5", "diag_every=0", "instrument_every=0"]
+"""Evaluations every 500 steps (every earlier check point, 2500, 5000, …, is still one, and evaluation and the
+instruments never move the training streams — tests/test_compute.py, tests/test_instruments.py — so a run stops
+no later than with evaluations every 2500) and no overestimation instruments: only the stop comes sooner."""
 
 
 # REDQ at its G = 20 would make ~20× SAC's updates (minutes here); the learning test runs it at G = 5 with
