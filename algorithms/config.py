@@ -201,11 +201,11 @@ class Config:
             (min(self.model_updates_per_step, self.model_warmup) >= 0,
              "model_updates_per_step and model_warmup must be >= 0"),
             (self.expansion == "none" or (self.critic_target == "min" and self.quantiles == 0),
-             "model-based expansion bootstraps from the critics' min: it takes neither quantile critics nor "
-             "another critic_target"),
+             ("model-based expansion bootstraps from the critics' min: it takes neither quantile critics nor "
+              "another critic_target")),
             (self.expansion != "steve" or self.critics >= 2,
-             "steve needs critics >= 2 (its target-critic ensemble: with one critic T^0 has no variance and "
-             "takes all the weight)"),
+             ("steve needs critics >= 2 (its target-critic ensemble: with one critic T^0 has no variance and "
+              "takes all the weight)")),
         ]
         for ok, message in checks:
             if not ok:
