@@ -41,8 +41,11 @@ $(TEST_STAMP): $(STAMP) pyproject.toml
 	@$(PY) -c "import ray, psycopg" 2>/dev/null || (echo "install of the test extras failed: see above"; exit 1)
 	@touch $(TEST_STAMP)
 
+# The suite runs on TEST_WORKERS processes (pytest-xdist): tests are spread one by one, except those of one
+# xdist_group (the cluster tests share one Ray cluster and one PostgreSQL server), which stay on one worker.
+TEST_WORKERS ?= 2
 test: $(TEST_STAMP)
-	@$(VENV)/bin/python -m pytest tests
+	@$(VENV)/bin/python -m pytest tests -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 # The committed campaign (results/campaign/, DESIGN §5): only this target adds runs there.
 CAMPAIGN_OUT ?= results/campaign

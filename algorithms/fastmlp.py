@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
@@ -162,6 +163,26 @@ def mlp_infer(x: torch.Tensor, params: list[torch.Tensor], out_act: str | None =
             h.relu_()
         elif out_act == "tanh":
             h.tanh_()
+    return h
+
+
+def mlp_act(x_I: np.ndarray, params: list[np.ndarray], out_act: str | None = None) -> np.ndarray:
+    """The same MLP on one observation, in numpy: x [in] -> [out] float32 (2-D ``params`` only).
+
+    ``params`` are numpy views on the parameters' storage (``[p.detach().numpy() for p in …]``), so
+    they follow every in-place optimiser step and checkpoint load without a copy. Acting runs once per
+    env step on one row, where a torch call's dispatch (~5–10 µs each, about 10 of them) costs more than
+    the arithmetic; numpy's vector-matrix products and in-place ufuncs cost a fraction of that.
+    """
+    h = np.asarray(x_I, dtype=np.float32)
+    layers = len(params) // 2
+    for i in range(layers):
+        h = np.dot(h, params[2 * i])
+        h += params[2 * i + 1]
+        if i < layers - 1 or out_act == "relu":
+            np.maximum(h, 0.0, out=h)
+        elif out_act == "tanh":
+            np.tanh(h, out=h)
     return h
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from algorithms.fastmlp import Tape, mlp_backprop, mlp_forward, mlp_infer, mlp_run, squashed_gaussian
+from algorithms.fastmlp import Tape, mlp_backprop, mlp_forward, mlp_run, squashed_gaussian
 
 
 def _init_layers(sizes: list[int], count: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
@@ -198,7 +198,10 @@ class MLP(nn.Module):
         self._views()
 
     def _views(self) -> None:
-        object.__setattr__(self, "_detached", [p.detach() for p in self.params()])
+        detached = [p.detach() for p in self.params()]
+        object.__setattr__(self, "_detached", detached)
+        # numpy views on the same storage (acting on one observation, :func:`algorithms.fastmlp.mlp_act`)
+        object.__setattr__(self, "_numpy", [p.numpy() for p in detached])
 
     def __deepcopy__(self, memo):
         new = MLP.__new__(MLP)
@@ -292,12 +295,6 @@ class SquashedGaussianActor(nn.Module):
     def backprop(self, tape: Tape, g_B2A: torch.Tensor) -> list[torch.Tensor]:
         """∂⟨g, out⟩/∂θ_π for a :meth:`run` (no input gradient)."""
         return self.net.backprop(tape, g_B2A)[0]
-
-    def sample(self, obs_BO: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
-        """An action a ~ π(·|s) [B, A] without log π, on ``params`` (detached views: no autograd)."""
-        out = mlp_infer(obs_BO, params)
-        log_std = out[:, self.act_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return torch.tanh(torch.addcmul(out[:, : self.act_dim], log_std.exp(), torch.randn(out.shape[0], self.act_dim)))
 
 
 class _Part(nn.Module):

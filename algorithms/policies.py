@@ -7,7 +7,9 @@ learner asks (Tianshou-style hooks):
 * ``improve(critics, s)`` — one actor step on the objective, returning it and its stats (by hand: the
   networks' ``run``/``backprop``, no autograd graph; ``tests/test_fastpath.py`` holds it equal to
   autograd on the textbook loss),
-* ``explore(s, rng)`` / ``act(s)`` — behaviour and evaluation actions in [-1, 1].
+* ``explore_one(s, rng)`` / ``act_one(s)`` — behaviour and evaluation actions [A] in [-1, 1] for one
+  observation (numpy on views of the actor's weights: :func:`algorithms.fastmlp.mlp_act`);
+  ``act(s)`` is μ(s) on a batch [B, O] (torch, for instruments).
 
 The target-action rule (plain / TD3 smoothing) is a field of the deterministic policy.
 """
@@ -21,7 +23,7 @@ import torch
 from torch import nn
 
 from algorithms.config import Config
-from algorithms.fastmlp import mlp_infer, squashed_gaussian_backward, squashed_gaussian_forward
+from algorithms.fastmlp import mlp_act, mlp_infer, squashed_gaussian_backward, squashed_gaussian_forward
 from algorithms.networks import LOG_STD_MAX, LOG_STD_MIN, CriticSet, DeterministicActor, SquashedGaussianActor
 from algorithms.optim import FusedAdam
 
@@ -41,6 +43,7 @@ class DeterministicPolicy(nn.Module):
         self.actor = DeterministicActor(obs_dim, act_dim, cfg.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self._actor_params = self.actor.net._detached  # detached views: no graph, no look-ups when acting
+        self._actor_numpy = self.actor.net._numpy
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
 
     def target_action(self, next_obs_MO: torch.Tensor) -> torch.Tensor:
@@ -72,8 +75,13 @@ class DeterministicPolicy(nn.Module):
         """μ(s) [B, A] without autograd (detached weight views, see :func:`mlp_infer`)."""
         return mlp_infer(obs_BO, self._actor_params, "tanh")
 
-    def explore(self, obs_BO: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
-        a = self.act(obs_BO).numpy()
+    def act_one(self, obs_O: np.ndarray) -> np.ndarray:
+        """μ(s) [A] for one observation (numpy, :func:`mlp_act`)."""
+        return mlp_act(obs_O, self._actor_numpy, "tanh")
+
+    def explore_one(self, obs_O: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """clip(μ(s) + ε, −1, 1) [A], ε ~ N(0, act_noise²) from ``rng``."""
+        a = self.act_one(obs_O)
         a += (self.cfg.act_noise * rng.standard_normal(a.shape)).astype(np.float32)
         return np.clip(a, -1.0, 1.0, out=a)
 
@@ -86,6 +94,7 @@ class EntropyPolicy(nn.Module):
         self.cfg = cfg
         self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden)
         self._actor_params = self.actor.net._detached
+        self._actor_numpy = self.actor.net._numpy
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(cfg.alpha))), requires_grad=cfg.autotune_alpha)
         self.alpha_opt = FusedAdam([self.log_alpha], lr=cfg.alpha_lr)
@@ -139,9 +148,17 @@ class EntropyPolicy(nn.Module):
         out = mlp_infer(obs_BO, self._actor_params)
         return torch.tanh(out[:, : self.actor.act_dim])
 
-    def explore(self, obs_BO: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
-        """a ~ π(·|s) (torch's RNG, as in the update), without autograd and without log π."""
-        return self.actor.sample(obs_BO, self._actor_params).numpy()
+    def act_one(self, obs_O: np.ndarray) -> np.ndarray:
+        """tanh(μ(s)) [A] for one observation (numpy, :func:`mlp_act`)."""
+        return np.tanh(mlp_act(obs_O, self._actor_numpy)[: self.actor.act_dim])
+
+    def explore_one(self, obs_O: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """a = tanh(μ + σ ε) [A], ε ~ N(0, I) from ``rng``, log σ clamped as in the update; no log π."""
+        out = mlp_act(obs_O, self._actor_numpy)
+        A = self.actor.act_dim
+        std = np.exp(np.clip(out[A:], LOG_STD_MIN, LOG_STD_MAX))
+        u = out[:A] + std * rng.standard_normal(A).astype(np.float32)
+        return np.tanh(u, out=u)
 
 
 POLICIES = {"deterministic": DeterministicPolicy, "gaussian": EntropyPolicy}

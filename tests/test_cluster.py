@@ -15,6 +15,7 @@ import threading
 import time
 from datetime import datetime, timedelta, timezone
 
+import pytest
 import sqlalchemy as sa
 from rich.console import Console
 
@@ -27,6 +28,8 @@ from bench.run.schema import runs_table
 from bench.run.storage import Store
 from tests import clusters
 from tests.test_cli import OVERRIDES, TINY, eval_steps, kill_group, start_bench, wait_for
+
+pytestmark = pytest.mark.xdist_group("cluster")  # `make test` runs tests on 2 workers: one cluster, one worker
 
 ray_cluster, ray_here, postgres = clusters.ray_cluster, clusters.ray_here, clusters.postgres  # module fixtures
 

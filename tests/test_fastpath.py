@@ -303,6 +303,34 @@ def test_acting_equals_the_actor(algo_id):
     np.testing.assert_allclose(learner.act(obs), expected, rtol=1e-6, atol=1e-6)
     params = [p.detach() for p in learner.policy.actor.net.params()]
     assert not mlp_infer(torch.from_numpy(obs)[None], params, "tanh").requires_grad
+    # the numpy views follow the weights: after an optimiser step and after a checkpoint load
+    state = {k: v.clone() for k, v in learner.policy.actor.state_dict().items()}
+    learner.policy.opt.step([torch.ones_like(p) for p in learner.policy.actor.parameters()])
+    with torch.no_grad():
+        moved = learner.policy.actor(torch.from_numpy(obs)[None])[0].numpy()
+    assert np.abs(moved - expected).max() > 1e-4
+    np.testing.assert_allclose(learner.act(obs), moved, rtol=1e-6, atol=1e-6)
+    learner.policy.actor.load_state_dict(state)
+    np.testing.assert_allclose(learner.act(obs.astype(np.float64)), expected, rtol=1e-6, atol=1e-6)
+    assert learner.act(obs.astype(np.float64)).dtype == np.float32
+    # exploration: clip(μ(s) + σ ε, −1, 1) with ε from the rng it is given
+    noisy = learner.explore(obs, np.random.default_rng(3))
+    eps = np.random.default_rng(3).standard_normal(ACT).astype(np.float32)
+    np.testing.assert_allclose(noisy, np.clip(expected + cfg.act_noise * eps, -1, 1), rtol=1e-5, atol=1e-6)
+
+
+def test_sac_acting_equals_the_policy():
+    cfg = apply_overrides(parse("sac").config(), {"hidden": "16,16"})
+    learner = ActorCritic(cfg, OBS, ACT)
+    obs = np.random.default_rng(0).standard_normal(OBS).astype(np.float32)
+    with torch.no_grad():
+        out = learner.policy.actor.net(torch.from_numpy(obs)[None])[0]
+        det, _ = learner.policy.actor(torch.from_numpy(obs)[None], deterministic=True)
+    np.testing.assert_allclose(learner.act(obs), det[0].numpy(), rtol=1e-6, atol=1e-6)
+    eps = torch.from_numpy(np.random.default_rng(5).standard_normal(ACT).astype(np.float32))
+    log_std = out[ACT:].clamp(-20.0, 2.0)
+    expected = torch.tanh(out[:ACT] + log_std.exp() * eps).numpy()
+    np.testing.assert_allclose(learner.explore(obs, np.random.default_rng(5)), expected, rtol=1e-5, atol=1e-6)
 
 
 def test_fused_adam_matches_torch_adam_and_round_trips():

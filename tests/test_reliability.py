@@ -178,7 +178,9 @@ def test_resume_from_another_out_finds_the_checkpoint_beside_the_database(tmp_pa
     r = bench(tmp_path, "run", "--resume", "--db", db_url(out), "--out", str(tmp_path / "elsewhere"), "--no-progress")
     assert r.returncode == 0, r.stdout + r.stderr
     assert eval_steps(store, run_id) == list(range(250, 2001, 250))
-    assert not [e for e in store.events(run_id) if "restarting" in e["message"]]  # resumed, not restarted
+    # resumed from the checkpoint beside the database, not from scratch (a kill between an evaluation's row
+    # and its checkpoint makes the resume start at the checkpoint before it: "restarting from step 500")
+    assert not [e for e in store.events(run_id) if "restarting from step 0 " in e["message"]]
     assert store.get_run(run_id)["checkpoint"] == str(out / "runs" / run_id / "checkpoint.pt")
     store.close()
 
