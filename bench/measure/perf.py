@@ -108,10 +108,47 @@ def limit(algo: str, env_id: str, warmup: int, updates: int, seed: int = 0) -> d
         for _ in range(2000):
             learner.explore(obs, rng)
         act_s = (time.perf_counter() - t) / 2000
+        alone_s, products = matmuls_alone_s(lambda: [learner.update(b) for b in batches[:2]])
     finally:
         trainer.close()
     return {"updates_per_s": 1 / update_s, "flops_per_update": (fwd + bwd) / 2, "acts_per_s": 1 / act_s,
-            "peak": max(peak, matmul_peak())}
+            "matmuls_alone_s": alone_s / 2, "products_per_update": products / 2, "peak": max(peak, matmul_peak())}
+
+
+def matmuls_alone_s(fn) -> tuple[float, int]:
+    """(seconds, count) of the matrix products ``fn()`` issues, replayed alone: every ``mm``/``bmm``/
+    ``addmm``/``baddbmm`` call is recorded (shapes and strides of its operands) and then re-issued on
+    fresh random tensors of the same layout, as one loop (best of 5). What the update would cost if
+    everything around its products were free: the ceiling of the fraction of peak it can reach."""
+    import torch
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    aten = torch.ops.aten
+    products = {aten.mm.default, aten.bmm.default, aten.addmm.default, aten.baddbmm.default}
+    calls: list[tuple] = []
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func in products:
+                calls.append((func, [(a.shape, a.stride()) if isinstance(a, torch.Tensor) else a for a in args]))
+            return func(*args, **(kwargs or {}))
+
+    with Record():
+        fn()
+    gen = torch.Generator().manual_seed(0)
+
+    def fresh(shape, stride):
+        size = 1 + sum((n - 1) * st for n, st in zip(shape, stride))
+        return torch.randn(size, generator=gen).as_strided(shape, stride)
+
+    replay = [(f, [fresh(*a) if isinstance(a, tuple) else a for a in args]) for f, args in calls]
+    best = float("inf")
+    for _ in range(5):
+        t = time.perf_counter()
+        for f, args in replay:
+            f(*args)
+        best = min(best, time.perf_counter() - t)
+    return best, len(calls)
 
 
 def child(job: dict) -> dict:
@@ -232,6 +269,9 @@ def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
             ups = med(f"limit {algo}", "updates_per_s")
             flops = med(f"limit {algo}", "flops_per_update")
             rows.append(Case(f"{algo} update", ups, "matmul peak", peak / flops, ups * flops / peak, 0.6))
+            alone = 1 / med(f"limit {algo}", "matmuls_alone_s")  # the ceiling: its products and nothing else
+            rows.append(Case(f"{algo} update, its products alone", alone, "matmul peak", peak / flops,
+                             alone * flops / peak, 0.6))
         acts = med("limit ddpg", "acts_per_s")
         rows.append(Case("acting", acts, "0.05 ms per action", 20_000.0, acts / 20_000.0, 1.0))
     if "grid" in cases:
@@ -293,7 +333,9 @@ def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, 
         "1e6 replay, n-step cases with SB3's `n_steps=8` (`NStepReplayBuffer`). overbench runs its presets "
         "unchanged (including its diagnostic backups every 1000 updates)."), "",
         ("*ddpg/td3 update*: `learner.update` on pre-drawn batches, FLOPs from `torch.utils.flop_counter` "
-        "(matmul-class ops), ratio = achieved FLOP/s ÷ matmul peak. *acting*: `learner.explore` on one "
+        "(matmul-class ops), ratio = achieved FLOP/s ÷ matmul peak; *its products alone*: the same update's "
+        "matrix products (recorded shapes and strides) replayed back to back on fresh tensors, the fraction of "
+        "peak the update could reach if everything around its products were free. *acting*: `learner.explore` on one "
         "observation, ratio = calls/s ÷ 20 000/s (≥ 1 means ≤ 0.05 ms). *grid*: 4 DDPG runs "
         f"({warmup} random + {max(steps // 4, 50)} update steps and one evaluation episode each, a process per run) "
         "on the local executor, 2 workers ÷ 1 worker. *memory*: bytes of every array of a 1e6-transition "

@@ -40,12 +40,15 @@ def sb3_steps_per_s(algo: str, env_id: str, steps: int, warmup: int, n_steps: in
     """Env steps per second of SB3 ``algo`` over ``steps`` steps after ``warmup`` random steps."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     from suites import make_env
 
     torch.set_num_threads(1)
     env = make_env(env_id, seed=seed)
     model = sb3_model(algo, env, n_steps, warmup, seed)
+    # a logger with no outputs: SB3's default one creates a dated log folder in the temp directory per run
+    model.set_logger(Logger(folder=None, output_formats=[]))
     marks: dict[int, float] = {}
 
     class Clock(BaseCallback):
