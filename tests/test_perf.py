@@ -56,3 +56,25 @@ def test_model_based_cost_cases_are_ratios_against_our_ddpg(monkeypatch):
     assert sorted(jobs) == ["ddpg"] * 2 + ["mve"] * 2 + ["steve"] * 2
     assert [(r.case, r.ratio, r.target, r.met) for r in rows] == [("mve cost", 2.5, 3.0, True),
                                                                   ("steve cost", 5.0, 4.0, False)]
+
+
+def test_products_alone_replays_exactly_the_products_an_update_issues():
+    import torch
+
+    from algorithms.learner import ActorCritic
+    from algorithms.registry import parse
+    from bench.measure.perf import matmuls_alone_s
+
+    x, w = torch.randn(4, 3), torch.randn(3, 5)
+    seconds, count = matmuls_alone_s(lambda: (torch.mm(x, w), torch.addmm(w[0], x, w), (x + 1).relu()))
+    assert count == 2 and seconds > 0
+    # a DDPG update: 28 products (DESIGN's 300-300 MLPs: 3 layers × (actor, target actor, critic, target
+    # critic, critic in the actor step) forward = 15, backward: critic 5, actor through the critic 3, actor 5)
+    learner = ActorCritic(parse("ddpg").config(), 5, 2)
+    from algorithms.buffer import ReplayBuffer
+
+    buf = ReplayBuffer(200, 5, 2)
+    for i in range(150):
+        buf.add([i] * 5, [0.1, 0.2], 1.0, [i + 1] * 5, False, False)
+    batch = buf.sample(8, 1, 0.99)
+    assert matmuls_alone_s(lambda: learner.update(batch))[1] == 28

@@ -245,7 +245,7 @@ def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
             log(f"rep {rep + 1}/{reps} {name}: {results[name][-1]}")
         if "grid" in cases:
             for workers in (1, 2):
-                grid_rates[workers].append(grid(workers, env_id, 4, max(steps // 4, 50), warmup))
+                grid_rates[workers].append(grid(workers, env_id, 4, steps, warmup))
                 log(f"rep {rep + 1}/{reps} grid {workers} worker(s): {grid_rates[workers][-1]:.1f} steps/s")
 
     def med(name, key):
@@ -337,7 +337,7 @@ def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, 
         "matrix products (recorded shapes and strides) replayed back to back on fresh tensors, the fraction of "
         "peak the update could reach if everything around its products were free. *acting*: `learner.explore` on one "
         "observation, ratio = calls/s ÷ 20 000/s (≥ 1 means ≤ 0.05 ms). *grid*: 4 DDPG runs "
-        f"({warmup} random + {max(steps // 4, 50)} update steps and one evaluation episode each, a process per run) "
+        f"({warmup} random + {steps} update steps and one evaluation episode each, a process per run) "
         "on the local executor, 2 workers ÷ 1 worker. *memory*: bytes of every array of a 1e6-transition "
         "`AntBulletEnv-v0` buffer ÷ 1e6 × (obs + action + reward as float32 + 2 one-byte flags). "
         "*mve/steve cost*: time per training env step (acting, model training, imagined rollouts, critic and "
