@@ -196,6 +196,24 @@ class ReplayBuffer:
         t = t.astype(np.int64)
         if t.size and (t.min() < 0 or t.max() >= self.size):
             raise ValueError(f"indices must lie in [0, {self.size}), got range [{t.min()}, {t.max()}]")
+        if n == 1:
+            return self._one_step(t, gamma)
+        return self._windows(t, n, gamma)
+
+    def _one_step(self, t: np.ndarray, gamma: float) -> Windows:
+        """:meth:`windows` for n = 1 with a third of the array operations (the general path's stop and
+        cumulative-sum machinery is the identity for one step; ``tests/test_buffer.py`` holds them equal)."""
+        rows = (self.pos - self.size + t) % self._R
+        term = self.terminated[rows]
+        next_obs = self.obs[(rows + 1) % self._R]
+        ended = term | self.truncated[rows]
+        if ended.any():
+            next_obs[ended] = self._final_obs[self._final_ref[rows[ended]]]
+        return Windows(obs=self.obs[rows], action=self.action[rows], returns=self.reward[rows][:, None],
+                       next_obs=next_obs[:, None], discount=np.where(term, 0.0, gamma).astype(np.float32)[:, None],
+                       indices=t, steps=np.ones((len(t), 1), dtype=np.int64))
+
+    def _windows(self, t: np.ndarray, n: int, gamma: float) -> Windows:
         R, size = self._R, self.size
         p = t[:, None] + np.arange(n)  # [B, n] insertion-order positions
         in_range = p < size

@@ -5,6 +5,8 @@ not end has next_obs = obs of t+1, one that ended has the final obs [100 + t, -(
 next transition starts a fresh episode at [t+1, -(t+1)]. γ = 0.5 keeps the sums exact.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -253,16 +255,23 @@ def naive_window(added, capacity, i, n, gamma, cross=False):
 
 
 @pytest.mark.parametrize("cross", [False, True])
-def test_random_stream_matches_naive_reference(cross):
+@pytest.mark.parametrize("n", [1, 6])
+def test_random_stream_matches_naive_reference(cross, n):
     rng = np.random.default_rng(3)
     buf = new_buf(capacity=23, cross_truncation=cross)
     specs = [(float(rng.normal()), bool(rng.random() < 0.1), bool(rng.random() < 0.15)) for _ in range(120)]
     added = []
     for chunk in (specs[:10], specs[10:60], specs[60:]):
         added += fill(buf, chunk, start=len(added))
-        w = buf.windows(np.arange(len(buf)), 6, 0.9)
+        w = buf.windows(np.arange(len(buf)), n, 0.9)
+        if n == 1:  # the one-step path equals the general one, field by field and bit for bit
+            general = buf._windows(np.arange(len(buf)), 1, 0.9)
+            for field in dataclasses.fields(w):
+                a, b = getattr(w, field.name), getattr(general, field.name)
+                assert a.dtype == b.dtype and a.shape == b.shape, field.name
+                np.testing.assert_array_equal(a, b)
         for i in range(len(buf)):
-            ret, disc, nxt = naive_window(added, 23, i, 6, 0.9, cross)
+            ret, disc, nxt = naive_window(added, 23, i, n, 0.9, cross)
             np.testing.assert_allclose(w.returns[i], ret, rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(w.discount[i], disc, rtol=1e-6)
             np.testing.assert_array_equal(w.next_obs[i], nxt)
