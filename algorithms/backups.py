@@ -50,7 +50,9 @@ class BackupRule:
         """Mix backups [B, K] (columns ordered as :attr:`ks`) into the target [B]; atoms [B, K, J] -> [B, J]."""
         if self.mixture == "min":
             return q_hat_BK.min(dim=1).values
-        return q_hat_BK.mean(dim=1)  # fixed (K = 1), avg, avg1
+        if q_hat_BK.shape[1] == 1:  # fixed: the one backup itself (a view, no reduction)
+            return q_hat_BK[:, 0]
+        return q_hat_BK.mean(dim=1)  # avg, avg1
 
 
 def kstep_backups(

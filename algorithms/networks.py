@@ -414,7 +414,7 @@ class CriticSet(nn.Module):
         B = obs_BO.shape[0]
         if self.actor_rule == "first":
             y, tape = self.run(obs_BO, act_BA, member=0)                       # [B, K]
-            v_B = y.mean(-1)
+            v_B = y[:, 0] if y.shape[-1] == 1 else y.mean(-1)
             g = torch.full_like(y, -1.0 / (B * y.shape[-1]))
         else:
             y, tape = self.run(obs_BO, act_BA)                                 # [C, B, K]
