@@ -214,21 +214,21 @@ class ReplayBuffer:
                        indices=t, steps=np.ones((len(t), 1), dtype=np.int64))
 
     def _windows(self, t: np.ndarray, n: int, gamma: float) -> Windows:
-        R, size = self._R, self.size
-        p = t[:, None] + np.arange(n)  # [B, n] insertion-order positions
-        in_range = p < size
-        rows = (self.pos - size + np.minimum(p, size - 1)) % R  # [B, n]
-        stop = self.terminated[rows]  # [B, n]: the window ends after this step
+        R, size, base = self._R, self.size, self.pos - self.size
+        j = np.arange(n)
+        rows = (base + np.minimum(t[:, None] + j, size - 1)) % R  # [B, n] (clamped at the newest transition)
+        stop = self.terminated[rows]  # [B, n]: the window ends after this step (a fresh array)
         if not self.cross_truncation:
-            stop = stop | self.truncated[rows]
-        alive = in_range & ((np.cumsum(stop, axis=1) - stop) == 0)  # no stop before step j
-        length = alive.sum(axis=1)  # [B], >= 1
-        steps = np.minimum(np.arange(1, n + 1), length[:, None]).astype(np.int64)  # m_k [B, n]
-        last = np.take_along_axis(rows, steps - 1, axis=1)  # row of transition t+m_k-1
-        gpow = gamma ** np.arange(n, dtype=np.float64)
-        returns = np.cumsum(np.where(alive, self.reward[rows] * gpow, 0.0), axis=1)
+            stop |= self.truncated[rows]
+        # m = steps until the window stops: through its first stop, or to the newest transition, or n
+        length = np.minimum(np.where(stop.any(axis=1), stop.argmax(axis=1) + 1, n), size - t)  # [B], >= 1
+        steps = np.minimum(j + 1, length[:, None])  # m_k [B, n]
+        alive = j < length[:, None]  # step j is inside the window
+        gpow = gamma ** np.arange(n + 1, dtype=np.float64)
+        returns = np.cumsum(np.where(alive, self.reward[rows] * gpow[:n], 0.0), axis=1)
+        last = (base + t[:, None] + steps - 1) % R  # row of transition t+m_k-1 (t+m_k-1 ≤ size-1: no clamp)
         term_last = self.terminated[last]
-        discount = np.where(term_last, 0.0, gamma ** steps.astype(np.float64))
+        discount = np.where(term_last, 0.0, gpow[steps])
         next_obs = self.obs[(last + 1) % R]  # [B, n, obs_dim]
         ended_last = term_last | self.truncated[last]
         if ended_last.any():
