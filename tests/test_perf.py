@@ -27,7 +27,7 @@ def test_perf_memory_case_json_and_markdown(tmp_path, capsys):
     assert set(rows[0]) == {"case", "ours_steps_per_s", "baseline", "baseline_steps_per_s", "ratio", "target", "met"}
     assert 1.0 <= rows[0]["ratio"] <= 1.1 and rows[0]["met"] is True  # each obs stored once (DESIGN §1)
     md = (tmp_path / "perf.md").read_text()
-    assert "bench perf --against sb3" in md and "| memory |" in md and "GFLOP/s" in md
+    assert "bench perf --against sb3" in md and "| memory |" in md and "no matmul peak was measured" in md
 
 
 def test_met_rule_and_buffer_bytes():

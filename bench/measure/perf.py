@@ -325,7 +325,8 @@ def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, 
         f"steps fill the buffer, then {steps} timed env steps with one gradient update each (overbench at its "
         "default `update_every` = 50 and at 1; SB3 `train_freq=1, gradient_steps=1`). "
         f"{reps} interleaved repetitions (every job once per repetition), median shown. "
-        f"Single-core float32 matmul peak measured in the limit processes: **{peak / 1e9:.1f} GFLOP/s**."), "",
+        + (f"Single-core float32 matmul peak measured in the limit processes: **{peak / 1e9:.1f} GFLOP/s**."
+           if peak else "No limit case in this run, so no matmul peak was measured.")), "",
         *table, "",
         ("Aligned hyperparameters (SB3 set explicitly, see `bench/measure/perf_sb3.py`): MLPs 300-300, batch "
         "100, Adam 1e-3 (SAC 3e-4, entropy coefficient learned with the same step size, target entropy −dim A), "
