@@ -67,6 +67,11 @@ def build_parser() -> Parser:
     run.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config fields")
     run.add_argument("--no-progress", action="store_true", help="no live view")
     run.add_argument("--no-leaderboard", action="store_true", help="don't print/write the leaderboard")
+    run.add_argument("--estimate", action="store_true",
+                     help="print the grid's estimated CPU-hours and wall time on --workers, run nothing, exit 0")
+    run.add_argument("--calibrate", action="store_true",
+                     help="with --estimate: first time a short run of each algorithm × task of the grid and store "
+                          "the speeds in bench/run/speeds.json")
 
     lb = sub.add_parser("leaderboard", help="leaderboard tables from the database")
     lb.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
@@ -81,6 +86,12 @@ def build_parser() -> Parser:
     pl.add_argument("--out", default="results/plots", help="directory for PNG and SVG files")
     pl.add_argument("--normalise", default="reference", choices=["reference", "minmax"],
                     help="aggregate scores as in `bench leaderboard --normalise`")
+
+    fi = sub.add_parser("findings", help="the paper's claims (1)-(6) checked against the run database")
+    fi.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
+    fi.add_argument("--out", default="results", help="where findings.md goes (default results/)")
+    fi.add_argument("--readme", default=None, metavar="PATH",
+                    help="also write the results README skeleton there (e.g. results/README.md)")
 
     from bench.measure.profile import DEFAULT_ALGOS, DEFAULT_ENV
 
@@ -280,7 +291,9 @@ def plan_run(args) -> tuple[list, str]:
     from bench.run.worker import checkpoint_root
 
     try:
-        check_resources(grid, args.workers, args.checkpoint_dir or checkpoint_root(db, args.out))
+        # on a Ray cluster (--ray-address) the runs' memory is the nodes', not this machine's: one run must fit
+        workers = 1 if getattr(args, "ray_address", None) else args.workers
+        check_resources(grid, workers, args.checkpoint_dir or checkpoint_root(db, args.out))
     except (MemoryError, OSError) as exc:
         raise BadInput(str(exc)) from None
     return grid, db
@@ -314,6 +327,10 @@ def cmd_run(args, console: Console) -> int:
     from bench.run.worker import checkpoint_root
 
     check_executor_flags(args)
+    if args.calibrate and not args.estimate:
+        raise BadInput("--calibrate needs --estimate (it times the grid's algorithms, then prints the estimate)")
+    if args.estimate:
+        return estimate_run(args, console)
     if args.resume and not (args.suite or args.envs or args.algos):
         given = [flag for flag, value in (("--steps", args.steps), ("--eval-every", args.eval_every),
                                           ("--set", args.set), ("--seeds", args.seeds)) if value]
@@ -349,6 +366,9 @@ def cmd_run(args, console: Console) -> int:
     for spec in held:
         console.print(f"  [yellow]held[/] {spec.run_id} by {rows[spec.run_id]['owner']} (skipped; its lease is live)")
     total_steps = sum(s.config["total_steps"] for s in todo)
+    from bench.run.estimate import estimate
+
+    console.print(estimate(todo, args.workers, store).line(), soft_wrap=True)
     results = {}
     if todo:
         with LiveView(len(todo), total_steps, console=console, enabled=not args.no_progress) as view:
@@ -364,6 +384,37 @@ def cmd_run(args, console: Console) -> int:
         paths = leaderboard.write(store, args.out, console=console)
         console.print("leaderboard: " + ", ".join(str(p) for p in paths))
     return 1 if bad else 0
+
+
+def estimate_run(args, console: Console) -> int:
+    """``bench run --estimate``: the grid's estimated cost (``--calibrate``: measured first); writes no run."""
+    from bench.run import estimate
+    from bench.run.grid import RunSpec, same_runs_by_config
+    from bench.run.storage import Store, sqlite_file
+
+    if args.resume and not (args.suite or args.envs or args.algos):
+        db = args.db or default_db(args.out)
+        require_db(db)
+        store = Store(db)
+        grid = [RunSpec(r["id"], r["algo"], r["env"], r["seed"], r["config"], r.get("suite"))
+                for r in store.runs(status=("queued", "running", "failed"))]
+    else:
+        grid, db = plan_run(args)
+        path = sqlite_file(db)
+        store = Store(db) if path is None or os.path.exists(path) else None  # creates no database
+        if store is not None:
+            grid = same_runs_by_config(grid, store.runs())
+    rows = {r["id"]: r for r in store.runs()} if store is not None else {}
+    todo = [s for s in grid if rows.get(s.run_id, {}).get("status") not in ("done", "diverged")]
+    if args.calibrate:
+        pairs = {estimate.speed_key(s.algo, s.env, s.config): (s.algo, s.env, s.config) for s in todo}
+        console.print(f"calibrating {len(pairs)} algorithm × task pair(s): {estimate.CALIBRATION_WARMUP} random and "
+                      f"{estimate.CALIBRATION_STEPS} training steps each, one process each")
+        estimate.calibrate(list(pairs.values()), log=console.print)
+        console.print(f"written: {estimate.SPEEDS_FILE}")
+    console.print(f"{len(grid)} run(s) in the grid, {len(grid) - len(todo)} already finished", soft_wrap=True)
+    console.print(estimate.estimate(todo, args.workers, store).line(), soft_wrap=True)
+    return 0
 
 
 def cmd_leaderboard(args, console: Console) -> int:
@@ -391,6 +442,30 @@ def cmd_plot(args, console: Console) -> int:
     writable_dir(args.out)
     paths = plots.write(Store(db), args.out, normalise=args.normalise)
     console.print(f"written: {len(paths)} file(s) in {args.out}")
+    return 0
+
+
+def cmd_findings(args, console: Console) -> int:
+    from bench.report import findings
+    from bench.run.storage import Store
+
+    db = args.db or default_db(args.out)
+    require_db(db)
+    writable_dir(args.out)
+    if args.readme:
+        writable_dir(str(Path(args.readme).parent) or ".", "--readme")
+    from bench.run.worker import _safe_url
+
+    path, report = findings.write(Store(db), args.out, _safe_url(db))
+    for f in report.findings:
+        console.print(f"({f.number}) {f.claim}: [bold]{f.verdict}[/]", soft_wrap=True)
+    written = [str(path)]
+    if args.readme:
+        readme = Path(args.readme)
+        readme.parent.mkdir(parents=True, exist_ok=True)
+        readme.write_text(findings.render_readme(report, readme, Path(args.out), path))
+        written.append(str(readme))
+    console.print("written: " + ", ".join(written))
     return 0
 
 
@@ -571,7 +646,7 @@ def _tune(args, console: Console) -> int:
     return 1 if made.get("FAIL") else 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard, "plot": cmd_plot,
+COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard, "plot": cmd_plot, "findings": cmd_findings,
             "profile": cmd_profile, "perf": cmd_perf, "tune": cmd_tune}
 
 

@@ -1,0 +1,238 @@
+"""``bench findings``: the paper's claims (1)–(6) checked against a run database, as markdown (issue 15).
+
+:func:`build` reads the database into the report model (:func:`bench.report.model.load`, the largest
+setting group: the one the leaderboard's first section shows) and computes every claim with
+:mod:`bench.report.claims`; :func:`render` writes ``findings.md``; :func:`render_readme` the skeleton of
+``results/README.md`` (what was run, machine, time taken, leaderboards and figures, findings, published
+numbers). Rendering only: every number comes from the database or, labelled, from the paper.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.report import claims
+from bench.report.claims import Finding
+from bench.report.model import FEW_CI, LAST_K, Group, header, load, tables
+from bench.report.published import PUBLISHED_STEPS, SOURCE, TABLE_I, TABLE_I_ALGOS, table_i
+
+RULE = ("Verdict rule: a claim \"X > v\" is **confirmed** when the whole 95% bootstrap CI lies above v, **not "
+        "confirmed** when it lies below v, **inconclusive** otherwise or with 3 or fewer runs per task "
+        "(a bootstrap of so few runs understates the uncertainty) "
+        "(\"<\" mirrors it). \"Comparable\" (≈) is non-inferiority on P(X > Y): not confirmed when the CI lies "
+        f"below 0.5, confirmed when its lower end is ≥ {0.5 - claims.MARGIN:.1f}. Exact counts (Table II) are "
+        "confirmed when every run equals the paper. A claim with several rows is not confirmed if any row is "
+        "not, confirmed if all are, else inconclusive. Per-run values are means over the run's evaluations; "
+        "CIs are stratified over tasks (2,000 resamples, fixed seeds); P(X > Y) is the probability of "
+        "improvement averaged over tasks.")
+
+
+@dataclass
+class Report:
+    group: Group
+    findings: list[Finding]
+    groups: int
+    finals: pd.DataFrame
+    run_stats: pd.DataFrame
+    header: dict = field(default_factory=dict)
+
+
+def final_returns(frame: pd.DataFrame, last_k: int = LAST_K) -> pd.DataFrame:
+    """Per run the mean of its last ``last_k`` evaluation returns (the leaderboard's 'final')."""
+    rows = []
+    if "eval_return" in frame and len(frame):
+        for (rid, algo, env, seed), g in frame.dropna(subset=["eval_return"]).groupby(["run_id", "algo", "env", "seed"]):
+            rows.append((rid, algo, env, int(seed), float(g.sort_values("step")["eval_return"].iloc[-last_k:].mean())))
+    return pd.DataFrame(rows, columns=["run_id", "algo", "env", "seed", "value"])
+
+
+def build(store) -> Report:
+    """Every claim of the paper on the database's largest setting (reads only; stores nothing)."""
+    from bench.measure.compute import analytic_table2
+
+    groups = load(store, ensure_random=False)
+    g = groups[0]
+    algos = sorted(g.frame["algo"].unique()) if len(g.frame) else []
+    scored = g.runs.loc[g.runs["status"].isin(["done", "diverged"]), "id"].tolist() if len(g.runs) else []
+    rs = store.run_stats_frame(run_ids=scored) if scored else pd.DataFrame()
+    if len(rs):  # runs are named by their config (as in the model), not as recorded
+        rs = rs.drop(columns="algo").merge(g.runs[["id", "algo"]].rename(columns={"id": "run_id"}), on="run_id")
+    finals = final_returns(g.frame)
+
+    def table2(algo):
+        try:
+            return analytic_table2(algo)
+        except Exception:  # noqa: BLE001 - a name the registry no longer parses has no Table II entry
+            return None
+
+    found = [claims.claim_backup_gaps(g.frame, algos), claims.claim_q_and_bias(g.frame, algos),
+             claims.claim_returns(finals, algos), claims.claim_expansion(g.frame, algos),
+             claims.claim_compute(rs, algos, table2), claims.claim_others(g.frame, finals, rs, algos)]
+    return Report(g, found, len(groups), finals, rs, header(g.runs, g.frame))
+
+
+# -- rendering ------------------------------------------------------------------------------------------
+def _seeds(seeds: dict[str, list[int]]) -> str:
+    def span(s: list[int]) -> str:
+        return f"{s[0]}–{s[-1]}" if len(s) > 2 and s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
+
+    distinct = {tuple(v) for v in seeds.values()}
+    if len(distinct) == 1:
+        return f"seeds {span(list(next(iter(distinct))))} on {len(seeds)} task(s)"
+    return "; ".join(f"{t}: {span(v)}" for t, v in seeds.items())
+
+
+def _num(x) -> str:
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return "–"
+    return f"{x:.3g}" if abs(x) < 1000 else f"{x:,.0f}"
+
+
+def _md(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|",
+            *["| " + " | ".join(r) + " |" for r in rows], ""]
+
+
+def _frame_md(df: pd.DataFrame) -> list[str]:
+    """A table; ``x``, ``x_std``, ``x_n`` columns print as one ``mean ± std (n)`` column."""
+    if df is None or not len(df):
+        return []
+    cols = [c for c in df.columns if not (c.endswith(("_std", "_n")) and c.rsplit("_", 1)[0] in df.columns)]
+
+    def cell(r, c) -> str:
+        v = r[c]
+        if f"{c}_std" in df.columns and not pd.isna(v):
+            return f"{_num(v)} ± {_num(r[f'{c}_std'])} ({int(r[f'{c}_n'])})"
+        return _num(v) if isinstance(v, (float, np.floating)) else str(v)
+
+    return _md(cols, [[cell(r, c) for c in cols] for _, r in df.iterrows()])
+
+
+def _finding_lines(f: Finding) -> list[str]:
+    lines = [f"## ({f.number}) {f.claim}", "", f"**Verdict: {f.verdict}.**", ""]
+    if not f.rows and not any(len(t) for t in f.tables.values()):
+        return [*lines, ("No data at this budget: the database holds no runs of the algorithms this claim is "
+                        "about, or they logged none of its columns."), ""]
+    if f.rows:
+        rows = []
+        for r in f.rows:
+            e = r.estimate
+            if e is None:
+                rows.append([r.what, r.detail or "no data at this budget", f"{r.direction} {r.value:g}"
+                             if r.direction != "=" else "paper", "–", "–", r.verdict])
+                continue
+            ci = f"{_num(e.point)} [{_num(e.lo)}, {_num(e.hi)}]" + (" (no CI: 1 run per task)" if e.degenerate else "")
+            why = f" ({e.runs} run(s) per task: too few)" if e.runs <= FEW_CI and r.verdict == claims.INCONCLUSIVE else ""
+            rows.append([r.what, ci, f"{r.direction} {r.value:g}", str(e.runs), _seeds(e.seeds), r.verdict + why])
+        lines += _md(["statement", "estimate [95% CI]", "claim", "runs per task", "seeds", "verdict"], rows)
+    for name, table in f.tables.items():
+        if len(table):
+            lines += [f"Per task × algorithm ({name}: mean ± std over runs (runs)):", "", *_frame_md(table)]
+    lines += [f"- {n}." for n in f.notes] + ([""] if f.notes else [])
+    return lines
+
+
+def published_lines(group: Group) -> list[str]:
+    """Table I next to overbench's maximum average return on the same tasks, with the budget difference."""
+    ours = tables(group.frame)["max"] if len(group.frame) else {}
+    h = header(group.runs, group.frame)
+    steps = ", ".join(f"{s:,}" for s in h["steps"]) or "–"
+    lines = ["## Published numbers (paper Table I) next to ours", "",
+             (f"Published (paper, 1e6 steps): {SOURCE}. Ours: this database, {steps} steps per run "
+             f"({PUBLISHED_STEPS / max(h['steps'] or [1]):,.0f}× fewer than the paper), maximum over evaluations of "
+             "the seed-mean return ± std over seeds (the same statistic, `bench leaderboard`'s Table I). The "
+             "paper's PyBullet rows are PyBulletGym's ports and its MuJoCo rows name no version; ours are "
+             "pybullet's *BulletEnv-v0 and MuJoCo v5. Hopper-v5 has no published row."), ""]
+    rows = []
+    for env, (label, _) in TABLE_I.items():
+        for algo in TABLE_I_ALGOS:
+            pub = table_i(env, algo)
+            cell = ours.get((env, algo))
+            if pub is None and cell is None:
+                continue
+            rows.append([f"{env} ({label})", algo, f"{pub[0]:.1f} ± {pub[1]:.1f}" if pub else "– (not in the paper)",
+                         f"{cell.mean:.1f} ± {cell.std:.1f} ({cell.seeds} seeds)" if cell else "no data at this budget"])
+    return lines + _md(["task (paper's row)", "algorithm", "published (paper, 1e6 steps)", f"ours ({steps} steps)"],
+                       rows)
+
+
+def render(report: Report, db_label: str) -> str:
+    h = report.header
+    steps = ", ".join(f"{s:,}" for s in h["steps"]) or "–"
+    lines = ["# Findings: the paper's claims at this budget", "",
+             (f"- Database: `{db_label}`; budget: {steps} environment steps per run, "
+             f"{', '.join(map(str, h['seeds'])) or 0} scored seed(s) per task × algorithm, {h['runs']} run(s); "
+             f"tasks: {', '.join(h['tasks']) or '–'}; algorithms: {', '.join(h['algos']) or '–'}"),
+             f"- Setting: {report.group.label or 'the only one in the database'}"
+             + (f" (the largest of {report.groups}; the others are not used here)" if report.groups > 1 else ""),
+             f"- Machine: {', '.join(h['hosts']) or 'unknown'} ({h['versions'].get('machine', 'not recorded')})",
+             f"- Generated: {h['date']} by `bench findings` from the run database", "", RULE, "",
+             "## Summary", ""]
+    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict] for f in report.findings])
+    for f in report.findings:
+        lines += _finding_lines(f)
+    lines += published_lines(report.group)
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def write(store, out: str | Path, db_label: str) -> tuple[Path, Report]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = build(store)
+    path = out / "findings.md"
+    path.write_text(render(report, db_label))
+    return path, report
+
+
+# -- results/README.md skeleton -------------------------------------------------------------------------
+def time_taken(runs: pd.DataFrame, run_stats: pd.DataFrame) -> list[str]:
+    """CPU time (Σ of the runs' measured wall time, each on one core) and the calendar span of the runs."""
+    lines = []
+    if len(run_stats) and "wall_s" in run_stats:
+        per = run_stats.groupby("algo")["wall_s"].sum() / 3600
+        lines.append(f"- CPU time: {per.sum():,.2f} CPU-hours over {len(run_stats)} run(s) with stats (Σ of each "
+                     "run's measured wall time; each run trains on one core): "
+                     + ", ".join(f"{a} {v:,.2f}" for a, v in per.items()))
+    started, finished = runs.get("started", pd.Series(dtype=object)).dropna(), \
+        runs.get("finished", pd.Series(dtype=object)).dropna()
+    if len(started) and len(finished):
+        span = (max(finished) - min(started)).total_seconds() / 3600
+        lines.append(f"- Calendar span: {min(started):%Y-%m-%d %H:%M} → {max(finished):%Y-%m-%d %H:%M} UTC "
+                     f"({span:,.1f} h, resumed parts and pauses included)")
+    return lines or ["- No run has finished yet."]
+
+
+def render_readme(report: Report, readme: Path, out: Path, findings_path: Path) -> str:
+    """The skeleton of results/README.md: links are relative to ``readme``'s folder."""
+    g, h = report.group, report.header
+    rel = Path(os.path.relpath(out, readme.parent))
+    versions = ", ".join(f"{k} {v}" for k, v in h["versions"].items())
+    status = ", ".join(f"{n} {s}" for s, n in h["status"].items()) or "none"
+    lines = ["# overbench results", "",
+             ("Generated by `bench findings --readme` from the run database; every number below is from it, "
+             "except the paper's, which are labelled."), "", "## What was run", "",
+             f"- Command: `make campaign` (Makefile; its variables set the budget), database `{rel}/overbench.db`",
+             f"- Tasks: {', '.join(h['tasks']) or '–'}", f"- Algorithms: {', '.join(h['algos']) or '–'}",
+             (f"- Budget: {', '.join(f'{s:,}' for s in h['steps']) or '–'} environment steps per run, "
+             f"{', '.join(map(str, h['seeds'])) or 0} seed(s) per task × algorithm; {h['runs']} run(s) ({status})"),
+             (f"- Settings that differ from the presets: "
+             f"{', '.join(f'{k}={v}' for k, v in g.setting.items()) or 'none'}"), "",
+             "## Machine", "", f"- Hosts: {', '.join(h['hosts']) or 'unknown'}",
+             f"- Versions: {versions or 'unknown'}", "", "## Time taken", "",
+             *time_taken(g.runs, report.run_stats), "", "## Leaderboards and figures", "",
+             f"Full tables: [{rel}/leaderboard.md]({rel}/leaderboard.md) (CSV beside it).", ""]
+    for png in sorted((out / "plots").rglob("*.png")) if (out / "plots").is_dir() else []:
+        link = Path(os.path.relpath(png, readme.parent)).as_posix()
+        lines += [f"![{png.stem}]({link})", ""]
+    link = Path(os.path.relpath(findings_path, readme.parent)).as_posix()
+    lines += ["## Findings", "", f"Each claim, its numbers, CIs, seeds and rule: [{link}]({link}).", ""]
+    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict] for f in report.findings])
+    lines += published_lines(g)
+    lines += [f"_Generated {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC._"]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,246 @@
+"""How long a grid will take, before it starts: CPU-hours and wall time on the given workers (issue 15).
+
+Every run trains on one thread (one core), so a grid's CPU time is the sum of its runs' times and its wall
+time on W workers is the longest-first schedule of those times on W slots (each worker assumed to run at
+the measured single-run speed; a loaded machine is slower). A run's time is built from measured speeds,
+never guessed; each estimate line says what it rests on:
+
+1. **database** — finished runs of the *same* config (seed aside) on the same task in the run database:
+   their measured ``wall_s / env_steps`` (:mod:`bench.measure.compute` run stats: everything the run did,
+   evaluations, instruments and checkpoints included) times the steps still to run.
+2. **speeds file** — :data:`SPEEDS_FILE`, written by ``bench run … --estimate --calibrate`` from short timed
+   runs (:func:`measure`) in fresh one-thread processes: seconds per random-action env step and per
+   training env step (its updates included, steady state after the random start; model-based learners
+   with their model targets on from the first update, as ``bench perf`` does). A run costs
+   ``start_steps · random + (total − start_steps) · train + evaluations · episodes · time limit · random``
+   (evaluation episodes counted at the time limit, an upper bound; instrument and checkpoint time left
+   out — 0.3–2.7 % of a run's wall time in the 30k campaign, README). Entries are keyed by algorithm,
+   task and a digest of the config fields that change the cost of a step (:func:`speed_key`).
+3. **scaled** — no entry for the task but one for the algorithm on :data:`REFERENCE_ENV`: its training
+   cost there, with the reference task's random-step time swapped for this task's (from any entry on it).
+
+A run with none of these is counted as unestimated and named; the totals then cover the others only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import hashlib
+import heapq
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SPEEDS_FILE = Path(__file__).with_name("speeds.json")
+REFERENCE_ENV = "HalfCheetahBulletEnv-v0"
+CALIBRATION_WARMUP = 1000
+CALIBRATION_STEPS = 300
+NOT_SPEED_FIELDS = ("seed", "algo", "total_steps", "start_steps", "update_after", "eval_every", "eval_episodes",
+                    "max_episode_steps", "diag_every", "instrument_every", "instrument_reservoir",
+                    "instrument_bias_states", "q_bound", "buffer_size", "model_warmup", "act_noise")
+"""Config fields that do not change what one random or one training env step costs."""
+
+
+def speed_key(algo: str, env: str, config: dict) -> str:
+    """``algo|env|digest`` with the digest over the config fields that set a step's cost."""
+    speed = {k: v for k, v in sorted(config.items()) if k not in NOT_SPEED_FIELDS}
+    digest = hashlib.sha1(json.dumps(speed, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    return f"{algo}|{env}|{digest}"
+
+
+# -- measuring (in a fresh process) ---------------------------------------------------------------
+def measure(config: dict, env: str, warmup: int = CALIBRATION_WARMUP, steps: int = CALIBRATION_STEPS) -> dict:
+    """Seconds per random env step (over ``warmup`` steps) and per training env step (over ``steps`` steps
+    after them, updates included) of ``config`` on ``env``; one torch thread, nothing stored."""
+    import torch
+
+    from algorithms.config import Config
+    from algorithms.trainer import Trainer
+
+    torch.set_num_threads(1)
+    cfg = Config.from_dict(config)
+    block = max(1, cfg.update_every)
+    steps = max(steps, 2 * block) // block * block  # whole update blocks
+    cfg = dataclasses.replace(cfg, total_steps=warmup + steps + 1, start_steps=warmup, update_after=warmup,
+                              eval_every=10**9, eval_episodes=1, model_warmup=0).validate()
+    trainer = Trainer(cfg, env)
+    marks: dict[int, float] = {}
+
+    def clock(step, _ret):
+        if step in (1, warmup, warmup + steps):
+            marks[step] = time.perf_counter()
+
+    try:
+        trainer.train(on_progress=clock, progress_every=1)
+    finally:
+        trainer.close()
+    return {"random_s": (marks[warmup] - marks[1]) / (warmup - 1),
+            "train_s": (marks[warmup + steps] - marks[warmup]) / steps, "warmup": warmup, "steps": steps}
+
+
+def calibrate(pairs: list[tuple[str, str, dict]], path: Path = SPEEDS_FILE, log=print, warmup: int = CALIBRATION_WARMUP,
+              steps: int = CALIBRATION_STEPS) -> dict:
+    """Measure each (algo, env, config) in a fresh process and merge the results into ``path``; the file."""
+    from bench.measure.perf import run_child
+    from bench.run.grid import package_versions
+
+    data = load_speeds(path)
+    versions = package_versions()
+    for algo, env, config in pairs:
+        t0, load = time.perf_counter(), os.getloadavg()[0]
+        result = run_child("bench.run.estimate", {"config": config, "env": env, "warmup": warmup, "steps": steps})
+        data["entries"][speed_key(algo, env, config)] = {
+            **result, "algo": algo, "env": env, "load": round(load, 2), "host": versions.get("machine", ""),
+            "commit": versions.get("commit", ""), "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d")}
+        log(f"calibrated {algo} on {env}: {1 / result['train_s']:.1f} training steps/s, "
+            f"{1 / result['random_s']:.0f} random steps/s ({time.perf_counter() - t0:.0f} s, load {load:.1f})")
+    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    return data
+
+
+def load_speeds(path: Path = SPEEDS_FILE) -> dict:
+    if path.exists():
+        return json.loads(path.read_text())
+    return {"about": "bench run --estimate --calibrate (bench/run/estimate.py): seconds per env step", "entries": {}}
+
+
+# -- the estimate ---------------------------------------------------------------------------------
+@dataclass
+class Estimate:
+    """What a grid will cost: totals over the estimated runs and what each rests on."""
+
+    runs: int = 0
+    steps: int = 0
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    workers: int = 1
+    basis: dict[str, int] = field(default_factory=dict)  # "database" / "speeds file" / "scaled" -> runs
+    missing: list[str] = field(default_factory=list)  # "algo on env" without any measurement
+    per_run: dict[str, float] = field(default_factory=dict)  # run id -> seconds
+    sources: list[str] = field(default_factory=list)  # where the file's measurements come from
+
+    def line(self) -> str:
+        if not self.runs:
+            return "estimate: nothing to run"
+        done = len(self.per_run)
+        if not done:
+            return (f"estimate: {self.runs} run(s) to run, {self.steps:,} env steps: not estimated, no measured "
+                    f"speed for {', '.join(self.missing)} (`bench run … --estimate --calibrate` measures them)")
+        text = (f"estimate: {self.runs} run(s) to run, {self.steps:,} env steps: "
+                f"≈ {_num(self.cpu_s / 3600)} CPU-hours, ≈ {_hours(self.wall_s)} wall on {self.workers} worker(s)")
+        basis = ", ".join(f"{n} from {k}" for k, n in self.basis.items() if n)
+        text += f" (based on {basis}" if basis else " (no measurement"
+        text += f"; {self.runs - done} run(s) not estimated: no measured speed for {', '.join(self.missing)}"\
+            if self.missing else ""
+        text += ")"
+        if self.sources:
+            text += f"; speeds file measured {'; '.join(self.sources)}"
+        return text
+
+
+def _num(x: float) -> str:
+    return f"{x:,.1f}" if x >= 10 else f"{x:.2g}"
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:,.1f} h" if seconds >= 3600 else f"{seconds / 60:,.0f} min"
+
+
+def _evaluations(config: dict) -> int:
+    total, every = int(config["total_steps"]), int(config["eval_every"])
+    return len(set(range(every, total + 1, every)) | {total})
+
+
+def run_seconds(config: dict, random_s: float, train_s: float, time_limit: int, from_step: int = 0) -> float:
+    """Seconds a run of ``config`` needs from ``from_step`` on, at the given per-step speeds (module doc, 2)."""
+    total, start = int(config["total_steps"]), int(config["start_steps"])
+    random_steps = max(0, min(start, total) - from_step)
+    train_steps = total - max(start, from_step) if total > max(start, from_step) else 0
+    share = (total - from_step) / total if total else 0.0  # evaluations still to come, pro rata
+    evals = _evaluations(config) * share * int(config["eval_episodes"]) * time_limit
+    return random_steps * random_s + train_steps * train_s + evals * random_s
+
+
+def _db_speeds(store) -> dict[str, list[float]]:
+    """speed key with the total_steps etc. of finished runs -> their measured wall seconds per env step."""
+    frame = store.run_stats_frame()
+    if frame.empty or not {"wall_s", "env_steps"} <= set(frame.columns):
+        return {}
+    runs = {r["id"]: r for r in store.runs(status="done")}
+    out: dict[str, list[float]] = {}
+    for r in frame.itertuples():
+        run = runs.get(r.run_id)
+        if run is None or not r.env_steps:
+            continue
+        config = {k: v for k, v in run["config"].items() if k != "seed"}
+        out.setdefault(_same_config_key(run["algo"], run["env"], config), []).append(r.wall_s / r.env_steps)
+    return out
+
+
+def _same_config_key(algo: str, env: str, config: dict) -> str:
+    return algo + "|" + env + "|" + json.dumps({k: v for k, v in config.items() if k != "seed"},
+                                               sort_keys=True, default=str)
+
+
+def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_limits: dict | None = None) -> Estimate:
+    """The :class:`Estimate` of running ``todo`` (RunSpecs, each from its stored step) on ``workers`` slots.
+
+    ``time_limits`` maps env -> episode time limit (default: from the suite registry); ``speeds`` is the
+    speeds file's content (default: :data:`SPEEDS_FILE`).
+    """
+    import suites
+
+    speeds = load_speeds() if speeds is None else speeds
+    entries = speeds.get("entries", {})
+    db = _db_speeds(store) if store is not None else {}
+    steps_done = {r["id"]: int(r.get("step") or 0) for r in store.runs()} if store is not None else {}
+    random_on = {}
+    for e in entries.values():
+        random_on.setdefault(e["env"], e["random_s"])
+    est = Estimate(runs=len(todo), workers=max(1, workers), basis={"database": 0, "speeds file": 0, "scaled": 0})
+    missing: dict[str, None] = {}
+    for spec in todo:
+        config, start = spec.config, steps_done.get(spec.run_id, 0)
+        est.steps += int(config["total_steps"]) - start
+        same = db.get(_same_config_key(spec.algo, spec.env, config))
+        if same:
+            seconds, basis = (int(config["total_steps"]) - start) * sum(same) / len(same), "database"
+        else:
+            limit = (time_limits or {}).get(spec.env) or config.get("max_episode_steps") or \
+                suites.env_info(spec.env)["max_episode_steps"]
+            entry = entries.get(speed_key(spec.algo, spec.env, config))
+            basis = "speeds file"
+            if entry is None:
+                ref = entries.get(speed_key(spec.algo, REFERENCE_ENV, config))
+                if ref is None or spec.env not in random_on:
+                    missing[f"{spec.algo} on {spec.env}"] = None
+                    continue
+                entry = {"random_s": random_on[spec.env],
+                         "train_s": ref["train_s"] - ref["random_s"] + random_on[spec.env]}
+                basis = "scaled"
+            seconds = run_seconds(config, entry["random_s"], entry["train_s"], int(limit), start)
+        est.per_run[spec.run_id] = seconds
+        est.basis[basis] += 1
+    est.missing = list(missing)
+    est.cpu_s = sum(est.per_run.values())
+    est.wall_s = makespan(list(est.per_run.values()), est.workers)
+    if est.basis["speeds file"] or est.basis["scaled"]:
+        est.sources = sorted({f"on {e['host']} at {e['commit'] or '?'}, {e['date']}" for e in entries.values()})
+    return est
+
+
+def makespan(seconds: list[float], workers: int) -> float:
+    """Wall time of jobs of ``seconds`` on ``workers`` slots, longest first onto the least-loaded slot."""
+    slots = [0.0] * max(1, min(workers, len(seconds) or 1))
+    for s in sorted(seconds, reverse=True):
+        heapq.heapreplace(slots, slots[0] + s)
+    return max(slots)
+
+
+if __name__ == "__main__":  # a calibration child (bench.measure.perf.run_child): one JSON line
+    job = json.loads(sys.argv[1])
+    print(json.dumps(measure(**job)))
