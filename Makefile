@@ -47,14 +47,68 @@ TEST_WORKERS ?= 2
 test: $(TEST_STAMP)
 	@$(VENV)/bin/python -m pytest tests -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
-# The committed campaign (results/campaign/, DESIGN §5): only this target adds runs there.
-CAMPAIGN_OUT ?= results/campaign
-campaign: $(STAMP)
-	$(VENV)/bin/bench run --envs HopperBulletEnv-v0,HalfCheetahBulletEnv-v0 --algos ddpg,mddpg-5,mmddpg-8-avg,td3,sac \
-		--seeds 2 --steps 30000 --eval-every 5000 --workers 2 --out $(CAMPAIGN_OUT) --campaign --no-leaderboard \
-		--set start_steps=5000 eval_episodes=5
-	$(VENV)/bin/bench plot --out $(CAMPAIGN_OUT)/plots
-	$(VENV)/bin/bench leaderboard --out $(CAMPAIGN_OUT)
+# The committed campaign (results/campaign/, DESIGN §5): only these targets add runs there. Two parts, one per
+# suite, each resumable (the run DB keeps every finished run; re-running a part skips them) and each worth a
+# commit when done (CAMPAIGN_COMMIT=1 commits results/campaign after each part). The budget is the variables
+# below: the same steps for every algorithm, CAMPAIGN_SEEDS >= 5. 30k steps, evaluations every 5k with 5
+# episodes and 5k random start steps are the settings of the first campaign, so its runs are reused.
+# `make campaign-estimate` prints the CPU-hours and wall time of both parts (bench run --estimate) first.
+CAMPAIGN_OUT      ?= results/campaign
+CAMPAIGN_ALGOS    ?= all
+CAMPAIGN_STEPS    ?= 30000
+CAMPAIGN_SEEDS    ?= 5
+CAMPAIGN_EVAL     ?= 5000
+CAMPAIGN_WORKERS  ?= 2
+CAMPAIGN_SET      ?= start_steps=5000 eval_episodes=5
+CAMPAIGN_COMMIT   ?= 0
+CAMPAIGN_GRID      = --algos $(CAMPAIGN_ALGOS) --seeds $(CAMPAIGN_SEEDS) --steps $(CAMPAIGN_STEPS) \
+                     --eval-every $(CAMPAIGN_EVAL) --workers $(CAMPAIGN_WORKERS) --out $(CAMPAIGN_OUT) --campaign \
+                     --set $(CAMPAIGN_SET)
+BENCH             := $(VENV)/bin/bench
+
+.PHONY: campaign-estimate campaign-pybullet campaign-mujoco campaign-report campaign-paper campaign-paper-estimate
+campaign: campaign-pybullet campaign-mujoco campaign-report
+
+campaign-estimate: $(STAMP)
+	$(BENCH) run --suite pybullet $(CAMPAIGN_GRID) --estimate
+	$(BENCH) run --suite mujoco $(CAMPAIGN_GRID) --estimate
+
+campaign-pybullet campaign-mujoco: campaign-%: $(STAMP)
+	$(BENCH) run --suite $* $(CAMPAIGN_GRID) --no-leaderboard --no-progress
+	@if [ "$(CAMPAIGN_COMMIT)" = 1 ]; then $(MAKE) --no-print-directory campaign-report && \
+		git add $(CAMPAIGN_OUT) && git commit -m "campaign: $* part ($(CAMPAIGN_STEPS) steps, $(CAMPAIGN_SEEDS) seeds)"; fi
+
+# Tables, figures and findings from the database alone (no run): regenerate them after any part.
+campaign-report: $(STAMP)
+	$(BENCH) plot --out $(CAMPAIGN_OUT)/plots
+	$(BENCH) leaderboard --out $(CAMPAIGN_OUT)
+	$(BENCH) findings --out $(CAMPAIGN_OUT) --readme results/README.md
+
+# The paper's protocol (1e6 steps, 10 seeds, evaluations every 5k with 10 episodes: the config defaults) on a
+# Ray cluster: make campaign-paper RAY_ADDRESS=HEAD:6379 PAPER_DB=postgresql://… PAPER_CHECKPOINTS=/shared/…
+# PAPER_WORKERS is the cluster's CPU count (for the wall-time estimate printed before the grid starts).
+PAPER_OUT         ?= results/campaign-paper
+PAPER_STEPS       ?= 1000000
+PAPER_SEEDS       ?= 10
+PAPER_WORKERS     ?= 64
+PAPER_DB          ?= sqlite:///$(PAPER_OUT)/overbench.db
+PAPER_CHECKPOINTS ?= $(PAPER_OUT)
+PAPER_GRID         = --algos $(CAMPAIGN_ALGOS) --seeds $(PAPER_SEEDS) --steps $(PAPER_STEPS) --workers $(PAPER_WORKERS) \
+                     --db $(PAPER_DB) --out $(PAPER_OUT)
+
+campaign-paper-estimate: $(STAMP)
+	$(BENCH) run --suite pybullet $(PAPER_GRID) --estimate
+	$(BENCH) run --suite mujoco $(PAPER_GRID) --estimate
+
+campaign-paper: $(TEST_STAMP)
+	@test -n "$(RAY_ADDRESS)" || (echo "campaign-paper needs RAY_ADDRESS=HOST:PORT (a Ray cluster; see README, Running on a cluster)"; exit 2)
+	$(BENCH) run --suite pybullet $(PAPER_GRID) --executor ray --ray-address $(RAY_ADDRESS) \
+		--checkpoint-dir $(PAPER_CHECKPOINTS) --no-leaderboard --no-progress
+	$(BENCH) run --suite mujoco $(PAPER_GRID) --executor ray --ray-address $(RAY_ADDRESS) \
+		--checkpoint-dir $(PAPER_CHECKPOINTS) --no-leaderboard --no-progress
+	$(BENCH) plot --db $(PAPER_DB) --out $(PAPER_OUT)/plots
+	$(BENCH) leaderboard --db $(PAPER_DB) --out $(PAPER_OUT)
+	$(BENCH) findings --db $(PAPER_DB) --out $(PAPER_OUT)
 
 clean-quickstart:
 	rm -rf $(QUICK_OUT)

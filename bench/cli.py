@@ -290,6 +290,8 @@ def plan_run(args) -> tuple[list, str]:
     from bench.run.grid import check_resources
     from bench.run.worker import checkpoint_root
 
+    if getattr(args, "estimate", False):  # planning a grid for another machine (a cluster) is not refused here
+        return grid, db
     try:
         # on a Ray cluster (--ray-address) the runs' memory is the nodes', not this machine's: one run must fit
         workers = 1 if getattr(args, "ray_address", None) else args.workers

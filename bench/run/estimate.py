@@ -13,6 +13,8 @@ never guessed; each estimate line says what it rests on:
    training env step (its updates included, steady state after the random start; model-based learners
    with their model targets on from the first update, as ``bench perf`` does). A run costs
    ``start_steps · random + (total − start_steps) · train + evaluations · episodes · time limit · random``
+   (``random``: the median over the file's entries on that task, since acting at random costs the same
+   whatever the learner; one timing taken while the machine was busy does not skew it)
    (evaluation episodes counted at the time limit, an upper bound; instrument and checkpoint time left
    out — 0.3–2.7 % of a run's wall time in the 30k campaign, README). Entries are keyed by algorithm,
    task and a digest of the config fields that change the cost of a step (:func:`speed_key`).
@@ -34,6 +36,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 SPEEDS_FILE = Path(__file__).with_name("speeds.json")
 REFERENCE_ENV = "HalfCheetahBulletEnv-v0"
@@ -96,9 +100,9 @@ def calibrate(pairs: list[tuple[str, str, dict]], path: Path = SPEEDS_FILE, log=
         data["entries"][speed_key(algo, env, config)] = {
             **result, "algo": algo, "env": env, "load": round(load, 2), "host": versions.get("machine", ""),
             "commit": versions.get("commit", ""), "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d")}
+        path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")  # after each: an interrupt keeps them
         log(f"calibrated {algo} on {env}: {1 / result['train_s']:.1f} training steps/s, "
             f"{1 / result['random_s']:.0f} random steps/s ({time.perf_counter() - t0:.0f} s, load {load:.1f})")
-    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
     return data
 
 
@@ -198,9 +202,8 @@ def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_li
     entries = speeds.get("entries", {})
     db = _db_speeds(store) if store is not None else {}
     steps_done = {r["id"]: int(r.get("step") or 0) for r in store.runs()} if store is not None else {}
-    random_on = {}
-    for e in entries.values():
-        random_on.setdefault(e["env"], e["random_s"])
+    random_on = {env: float(np.median([e["random_s"] for e in entries.values() if e["env"] == env]))
+                 for env in {e["env"] for e in entries.values()}}  # env -> median over its entries
     est = Estimate(runs=len(todo), workers=max(1, workers), basis={"database": 0, "speeds file": 0, "scaled": 0})
     missing: dict[str, None] = {}
     for spec in todo:
@@ -214,7 +217,9 @@ def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_li
                 suites.env_info(spec.env)["max_episode_steps"]
             entry = entries.get(speed_key(spec.algo, spec.env, config))
             basis = "speeds file"
-            if entry is None:
+            if entry is not None:
+                entry = {**entry, "random_s": random_on[spec.env]}
+            else:
                 ref = entries.get(speed_key(spec.algo, REFERENCE_ENV, config))
                 if ref is None or spec.env not in random_on:
                     missing[f"{spec.algo} on {spec.env}"] = None

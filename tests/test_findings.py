@@ -1,0 +1,242 @@
+"""``bench findings`` and ``bench run --estimate`` (issue 15).
+
+Hand-made inputs for the verdict rule, the combination of rows, the difference CI, per-run scalars, the run
+time model and the schedule; one tiny real database (Pendulum-v1, 4 algorithms × 2 seeds × 400 steps, made
+once by ``bench run``) on which every claim section must render numbers that are recomputed here from the
+database's own rows.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.report import claims, findings, stats
+from bench.report.claims import CONFIRMED, INCONCLUSIVE, NO_DATA, NOT_CONFIRMED, combine, verdict
+from bench.run import estimate as est
+from bench.run.storage import Store
+from tests.test_cli import bench
+
+PAPER = Path("/work/shared/paper/multistep-ddpg-overestimation.tex")
+ALGOS = "ddpg,mmddpg-8-avg,td3,mve"
+GRID = ["--envs", "Pendulum-v1", "--algos", ALGOS, "--steps", "400", "--eval-every", "100",
+        "--set", "start_steps=100", "update_after=100", "eval_episodes=1", "batch_size=32", "hidden=32,32",
+        "diag_every=25", "model_warmup=100", "model_hidden=32,32", "update_every=25"]
+
+
+# ------------------------------------------------------------------------------------------ the rule
+@pytest.mark.parametrize("lo, hi, value, direction, runs, expected", [
+    (0.1, 0.9, 0.0, ">", 5, CONFIRMED),          # the whole CI above the value
+    (-0.9, -0.1, 0.0, ">", 5, NOT_CONFIRMED),    # the whole CI below
+    (-0.1, 0.9, 0.0, ">", 5, INCONCLUSIVE),      # straddles
+    (0.0, 0.9, 0.0, ">", 5, INCONCLUSIVE),       # touching is not excluding
+    (0.1, 0.9, 0.0, ">", 3, INCONCLUSIVE),       # 3 runs per task: too few to call
+    (-0.9, -0.1, 0.0, "<", 5, CONFIRMED),
+    (0.1, 0.9, 0.0, "<", 5, NOT_CONFIRMED),
+    (0.30, 0.70, 0.5, "≈", 5, CONFIRMED),        # non-inferior: lower end >= 0.5 - 0.2
+    (0.55, 0.90, 0.5, "≈", 5, CONFIRMED),        # better counts as comparable
+    (0.20, 0.45, 0.5, "≈", 5, NOT_CONFIRMED),    # the CI below 0.5: worse
+    (0.25, 0.70, 0.5, "≈", 5, INCONCLUSIVE),     # could be worse by more than the margin
+])
+def test_verdict_rule(lo, hi, value, direction, runs, expected):
+    assert verdict(lo, hi, value, direction, runs) == expected
+
+
+def test_verdict_rejects_an_unknown_direction():
+    with pytest.raises(ValueError):
+        verdict(0, 1, 0, ">=", 5)
+
+
+@pytest.mark.parametrize("rows, expected", [
+    ([], NO_DATA), ([NO_DATA, NO_DATA], NO_DATA), ([CONFIRMED, CONFIRMED], CONFIRMED),
+    ([CONFIRMED, INCONCLUSIVE], INCONCLUSIVE), ([CONFIRMED, NOT_CONFIRMED, INCONCLUSIVE], NOT_CONFIRMED),
+    ([CONFIRMED, NO_DATA], CONFIRMED),
+])
+def test_combine(rows, expected):
+    assert combine(rows) == expected
+
+
+def test_difference_ci_by_hand():
+    x = np.array([[3.0, 10.0], [3.0, 10.0]])  # constant per task: every resample has the same mean
+    y = np.array([[1.0, 4.0], [1.0, 4.0], [1.0, 4.0]])
+    point, lo, hi = claims.difference_ci(x, y, rng=np.random.default_rng(0))
+    assert point == lo == hi == pytest.approx(6.5 - 2.5)
+    x = np.array([[0.0], [2.0]])
+    point, lo, hi = claims.difference_ci(x, np.zeros((1, 1)), reps=4000, rng=np.random.default_rng(1))
+    assert point == 1.0 and lo == 0.0 and hi == 2.0  # resamples of {0, 2}: means 0, 1, 2
+
+
+def test_per_run_thirds_and_matrix_by_hand():
+    frame = pd.DataFrame({"run_id": ["a"] * 6 + ["b"] * 3, "algo": "x", "env": ["E"] * 9, "seed": [0] * 6 + [1] * 3,
+                          "step": [1, 2, 3, 4, 5, 6, 1, 2, 3], "m": [1, 2, 3, 4, 5, 6, 10, np.nan, 30]})
+    everything = claims.per_run(frame, "m").set_index("run_id")["value"]
+    assert everything.to_dict() == {"a": 3.5, "b": 20.0}  # the NaN row is left out
+    assert claims.per_run(frame, "m", "early").set_index("run_id")["value"].to_dict() == {"a": 1.5, "b": 10.0}
+    assert claims.per_run(frame, "m", "late").set_index("run_id")["value"].to_dict() == {"a": 5.5, "b": 30.0}
+    m, tasks, seeds = claims.matrix(claims.per_run(frame, "m"), "x")
+    assert m.tolist() == [[3.5], [20.0]] and tasks == ["E"] and seeds == {"E": [0, 1]}
+    assert claims.per_run(frame, "absent").empty
+
+
+def test_claims_without_their_algorithms_say_no_data():
+    empty = pd.DataFrame(columns=["run_id", "algo", "env", "seed", "value"])
+    assert claims.claim_returns(empty, ["ddpg"]).verdict == NO_DATA
+    assert claims.claim_q_and_bias(pd.DataFrame({"algo": ["ddpg"]}), ["ddpg"]).verdict == NO_DATA
+    assert claims.claim_others(pd.DataFrame(), empty, pd.DataFrame(), ["ddpg", "td3"]).verdict == NO_DATA
+    text = "\n".join(findings._finding_lines(claims.claim_returns(empty, ["ddpg"])))
+    assert "No data at this budget" in text and not re.search(r"\d\.\d", text)
+
+
+# ------------------------------------------------------------------------------------------ the estimate
+def test_run_seconds_by_hand():
+    config = {"total_steps": 1000, "start_steps": 100, "eval_every": 500, "eval_episodes": 2}
+    # 100 random steps, 900 training steps, 2 evaluations x 2 episodes x 200 steps at the random-step time
+    assert est.run_seconds(config, 0.001, 0.01, 200) == pytest.approx(0.1 + 9.0 + 800 * 0.001)
+    # resumed at step 500: 500 training steps, half the evaluations still to come
+    assert est.run_seconds(config, 0.001, 0.01, 200, from_step=500) == pytest.approx(5.0 + 400 * 0.001)
+
+
+def test_makespan_by_hand():
+    assert est.makespan([3, 3, 2, 2, 2], 2) == 7  # longest first: [3, 3] -> [5, 5] -> [7, 5]
+    assert est.makespan([3, 3, 2, 2, 2], 10) == 3
+    assert est.makespan([], 2) == 0
+
+
+def test_estimate_from_a_speeds_file_scaled_and_missing():
+    from algorithms.registry import parse
+    from bench.run.grid import make_grid
+
+    cfg = parse("ddpg").config()
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, total_steps=1000, start_steps=100, eval_every=500, eval_episodes=1)
+    specs = make_grid([("ddpg", cfg)], [est.REFERENCE_ENV, "Hopper-v5", "Pendulum-v1"], [0])
+    ref = specs[0]
+    speeds = {"entries": {
+        est.speed_key("ddpg", est.REFERENCE_ENV, ref.config): {"algo": "ddpg", "env": est.REFERENCE_ENV,
+                                                               "random_s": 0.002, "train_s": 0.01, "host": "h",
+                                                               "commit": "c", "date": "d"},
+        est.speed_key("td3", "Hopper-v5", ref.config): {"algo": "td3", "env": "Hopper-v5", "random_s": 0.001,
+                                                        "train_s": 0.02, "host": "h", "commit": "c", "date": "d"}}}
+    e = est.estimate(specs, 2, speeds=speeds, time_limits={est.REFERENCE_ENV: 1000, "Hopper-v5": 1000,
+                                                            "Pendulum-v1": 200})
+    assert e.basis == {"database": 0, "speeds file": 1, "scaled": 1}
+    assert e.missing == ["ddpg on Pendulum-v1"]
+    assert e.per_run[ref.run_id] == pytest.approx(100 * 0.002 + 900 * 0.01 + 2 * 1000 * 0.002)
+    scaled = 0.01 - 0.002 + 0.001  # ddpg's training step on the reference, with Hopper's env-step time
+    assert e.per_run[specs[1].run_id] == pytest.approx(100 * 0.001 + 900 * scaled + 2 * 1000 * 0.001)
+    assert e.cpu_s == pytest.approx(sum(e.per_run.values()))
+    line = e.line()
+    assert "CPU-hours" in line and "1 from speeds file, 1 from scaled" in line and "ddpg on Pendulum-v1" in line
+
+
+def test_committed_speeds_file_is_a_measurement():
+    data = est.load_speeds()
+    assert data["entries"], "bench/run/speeds.json holds no calibration"
+    for key, e in data["entries"].items():
+        assert key.startswith(f"{e['algo']}|{e['env']}|")
+        assert e["train_s"] > 0 and e["random_s"] > 0 and e["host"] and e["date"] and e["steps"] > 0
+
+
+def test_calibrate_needs_estimate(tmp_path):
+    r = bench(tmp_path, "run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--calibrate", "--out", str(tmp_path / "r"))
+    assert r.returncode == 2 and "--calibrate needs --estimate" in r.stderr and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------------------------------ a real database
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    """A tiny real campaign database (8 runs), its `bench run` output and the `bench findings` output."""
+    tmp = tmp_path_factory.mktemp("findings")
+    out = tmp / "res"
+    estimate = bench(tmp, "run", *GRID, "--seeds", "2", "--out", str(out), "--estimate")
+    assert estimate.returncode == 0, estimate.stderr
+    assert not out.exists()  # --estimate writes nothing
+    run = bench(tmp, "run", *GRID, "--seeds", "2", "--out", str(out), "--workers", "2", "--no-progress",
+                "--no-leaderboard", timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    found = bench(tmp, "findings", "--out", str(out), "--readme", str(tmp / "README.md"))
+    assert found.returncode == 0, found.stderr
+    return {"tmp": tmp, "out": out, "estimate": estimate.stdout, "run": run.stdout, "findings": found.stdout,
+            "md": (out / "findings.md").read_text(), "readme": (tmp / "README.md").read_text()}
+
+
+def test_estimate_is_printed_before_a_grid_and_uses_the_database(campaign):
+    assert re.search(r"estimate: 8 run\(s\) to run, 3,200 env steps", campaign["estimate"])
+    assert "estimate: 8 run(s) to run" in campaign["run"]  # every bench run prints it
+    again = bench(campaign["tmp"], "run", *GRID, "--seeds", "3", "--out", str(campaign["out"]), "--estimate")
+    assert again.returncode == 0, again.stderr
+    # seed 2 of each algorithm: the same config as the finished seeds 0 and 1, so their measured speed counts
+    assert "4 run(s) to run" in again.stdout and "based on 4 from database" in again.stdout, again.stdout
+
+
+def test_every_claim_section_renders_with_numbers(campaign):
+    md = campaign["md"]
+    for number in range(1, 7):
+        section = md.split(f"## ({number})")[1].split("\n## ")[0]
+        assert "**Verdict:" in section
+        assert "No data at this budget: the database" not in section, f"claim ({number}) has no data"
+        assert re.search(r"\d\.\d", section), f"claim ({number}) shows no number"
+    assert "seeds 0,1 on 1 task(s)" in md
+    assert "published (paper, 1e6 steps)" in md and "2767.1 ± 1461.4" in md  # Table I, AntPB, MMDDPG(8-avg)
+
+
+def test_numbers_trace_to_the_database(campaign):
+    store = Store(f"sqlite:///{campaign['out'] / 'overbench.db'}")
+    report = findings.build(store)
+    metrics = store.metrics_frame()
+    by = {f.number: f for f in report.findings}
+    # (1) ddpg's mean gap at k = 2: per run the mean over its evaluations, then the mean over runs
+    gap = metrics[metrics["algo"] == "ddpg"].groupby("run_id")["diag_gap_2"].mean().mean()
+    row = next(r for r in by[1].rows if r.what.startswith("ddpg: mean Q̂⁽¹⁾ − Q̂⁽2⁾"))
+    assert row.estimate.point == pytest.approx(gap)
+    assert findings._num(row.estimate.point) in campaign["md"]
+    # (3) P(mmddpg-8-avg > ddpg) on the mean of the last 3 evaluation returns of each run
+    final = metrics.sort_values("step").groupby(["algo", "run_id"])["eval_return"].apply(lambda s: s.iloc[-3:].mean())
+    x, y = final["mmddpg-8-avg"].to_numpy()[:, None], final["ddpg"].to_numpy()[:, None]
+    row = next(r for r in by[3].rows if "> ddpg" in r.what)
+    assert row.estimate.point == pytest.approx(stats.probability_of_improvement(x, y))
+    # (5) the Table II counts are the run stats'
+    rs = store.run_stats_frame()
+    table = by[5].tables["compute"].set_index("algo")
+    assert table.loc["mmddpg-8-avg", "fp_max"] == rs[rs["algo"] == "mmddpg-8-avg"]["fp_per_critic_update"].max() == 8
+    assert table.loc["td3", "bp_min"] == 2
+    # (2) average Q per cell is the runs' time-averaged q_mean
+    q = by[2].tables["q_bias"].set_index(["env", "algo"]).loc[("Pendulum-v1", "ddpg"), "q_mean"]
+    assert q == pytest.approx(metrics[metrics["algo"] == "ddpg"].groupby("run_id")["q_mean"].mean().mean())
+    # (4) mmddpg-8-avg's early gap at its own n = 8
+    assert any("k=8" in r.what and r.estimate is not None for r in by[4].rows)
+    store.close()
+
+
+def test_readme_skeleton(campaign):
+    readme = campaign["readme"]
+    for heading in ("## What was run", "## Machine", "## Time taken", "## Leaderboards and figures", "## Findings",
+                    "## Published numbers"):
+        assert heading in readme
+    assert "CPU-hours over 8 run(s)" in readme and "res/findings.md" in readme and "res/leaderboard.md" in readme
+
+
+def test_findings_without_a_database_is_bad_input(tmp_path):
+    r = bench(tmp_path, "findings", "--out", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "no database" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.skipif(not PAPER.exists(), reason="the paper's source is not on this machine")
+def test_table_i_is_the_papers():
+    """Every published value equals the paper's tabular, row by row (the transcription is checked)."""
+    from bench.report.published import TABLE_I, TABLE_I_ALGOS
+
+    tex = PAPER.read_text()
+    body = tex.split(r"\label{table:maximum_average_return}")[1].split(r"\end{tabular}")[0]
+    for env, (label, row) in TABLE_I.items():
+        line = next(ln for ln in body.splitlines() if ln.strip().startswith(label + " ") or
+                    ln.strip().startswith(label + "\t") or ln.strip().split("&")[0].strip() == label)
+        cells = [c.strip() for c in line.split("&")[1:]]
+        for algo, cell in zip(TABLE_I_ALGOS, cells):
+            numbers = [float(v) for v in re.findall(r"\d+\.\d+", cell)]
+            assert (tuple(numbers) if numbers else None) == row[algo], (env, algo, cell)
