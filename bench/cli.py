@@ -415,7 +415,10 @@ def estimate_run(args, console: Console) -> int:
         estimate.calibrate(list(pairs.values()), log=console.print)
         console.print(f"written: {estimate.SPEEDS_FILE}")
     console.print(f"{len(grid)} run(s) in the grid, {len(grid) - len(todo)} already finished", soft_wrap=True)
-    console.print(estimate.estimate(todo, args.workers, store).line(), soft_wrap=True)
+    cost = estimate.estimate(todo, args.workers, store)
+    console.print(cost.line(), soft_wrap=True)
+    for line in cost.by_algo_lines():
+        console.print(line, soft_wrap=True)
     return 0
 
 

@@ -126,6 +126,7 @@ class Estimate:
     missing: list[str] = field(default_factory=list)  # "algo on env" without any measurement
     per_run: dict[str, float] = field(default_factory=dict)  # run id -> seconds
     sources: list[str] = field(default_factory=list)  # where the file's measurements come from
+    by_algo: dict[str, tuple[float, int]] = field(default_factory=dict)  # algo -> (seconds, runs)
 
     def line(self) -> str:
         if not self.runs:
@@ -138,12 +139,28 @@ class Estimate:
                 f"≈ {_num(self.cpu_s / 3600)} CPU-hours, ≈ {_hours(self.wall_s)} wall on {self.workers} worker(s)")
         basis = ", ".join(f"{n} from {k}" for k, n in self.basis.items() if n)
         text += f" (based on {basis}" if basis else " (no measurement"
-        text += f"; {self.runs - done} run(s) not estimated: no measured speed for {', '.join(self.missing)}"\
+        text += f"; {self.runs - done} run(s) not estimated: no measured speed for {_missing(self.missing)}"\
             if self.missing else ""
         text += ")"
         if self.sources:
-            text += f"; speeds file measured {'; '.join(self.sources)}"
+            text += f"; speeds file: {'; '.join(self.sources)}"
         return text
+
+    def by_algo_lines(self) -> list[str]:
+        """One line per algorithm: its runs' CPU-hours, largest first."""
+        return [f"  {a}: {_num(s / 3600)} CPU-hours ({n} run(s))"
+                for a, (s, n) in sorted(self.by_algo.items(), key=lambda x: -x[1][0])]
+
+
+def _missing(pairs: list[str]) -> str:
+    """'a on E, b on E' for a few; grouped by task for many."""
+    if len(pairs) <= 4:
+        return ", ".join(pairs)
+    per_env: dict[str, int] = {}
+    for pair in pairs:
+        env = pair.rsplit(" on ", 1)[1]
+        per_env[env] = per_env.get(env, 0) + 1
+    return ", ".join(f"{n} algorithm(s) on {env}" for env, n in per_env.items())
 
 
 def _num(x: float) -> str:
@@ -186,7 +203,14 @@ def _db_speeds(store) -> dict[str, list[float]]:
 
 
 def _same_config_key(algo: str, env: str, config: dict) -> str:
-    return algo + "|" + env + "|" + json.dumps({k: v for k, v in config.items() if k != "seed"},
+    """Runs of one config, seed aside (fields added since a run was stored compare at their defaults)."""
+    from algorithms.config import Config, ConfigError
+
+    try:
+        config = Config.from_dict(config).to_dict()
+    except (ConfigError, TypeError, ValueError):
+        pass
+    return algo + "|" + env + "|" + json.dumps({k: v for k, v in config.items() if k not in ("seed", "algo")},
                                                sort_keys=True, default=str)
 
 
@@ -230,11 +254,20 @@ def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_li
             seconds = run_seconds(config, entry["random_s"], entry["train_s"], int(limit), start)
         est.per_run[spec.run_id] = seconds
         est.basis[basis] += 1
+        total, n = est.by_algo.get(spec.algo, (0.0, 0))
+        est.by_algo[spec.algo] = (total + seconds, n + 1)
     est.missing = list(missing)
     est.cpu_s = sum(est.per_run.values())
     est.wall_s = makespan(list(est.per_run.values()), est.workers)
     if est.basis["speeds file"] or est.basis["scaled"]:
-        est.sources = sorted({f"on {e['host']} at {e['commit'] or '?'}, {e['date']}" for e in entries.values()})
+        used = list(entries.values())
+        loads = [e["load"] for e in used if "load" in e]
+        for host in sorted({e["host"] for e in used}):
+            mine = [e for e in used if e["host"] == host]
+            est.sources.append(
+                f"measured on {host}, {', '.join(sorted({e['date'] for e in mine}))} (commit "
+                f"{', '.join(sorted({e['commit'] or '?' for e in mine}))}"
+                + (f"; load average {min(loads):.1f}–{max(loads):.1f} while timing" if loads else "") + ")")
     return est
 
 
