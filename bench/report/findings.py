@@ -33,6 +33,17 @@ RULE = ("Verdict rule: a claim \"X > v\" is **confirmed** when the whole 95% boo
         "improvement averaged over tasks.")
 
 
+TABLE_CAPTIONS = {
+    "compute": "Per algorithm: FP and BP per critic update measured over its runs (min, max), the paper's Table II "
+               "values, and the mean ms and FLOPs per update:",
+    "stand": "P(X > Y) per measure with its 95% CI (X the row's algorithm, Y the one it is set against), runs per "
+             "task and tasks behind it:",
+    "cost": "Mean ms and FLOPs per update over the runs (compute instrument):",
+}
+"""Captions of the tables that are not per task × algorithm cells (those read 'mean ± std over runs (runs)')."""
+CELL_CAPTION = "Per task × algorithm, mean ± std over runs (runs):"
+
+
 @dataclass
 class Report:
     group: Group
@@ -133,7 +144,7 @@ def _finding_lines(f: Finding) -> list[str]:
         lines += _md(["statement", "estimate [95% CI]", "claim", "runs per task", "seeds", "verdict"], rows)
     for name, table in f.tables.items():
         if len(table):
-            lines += [f"Per task × algorithm ({name}: mean ± std over runs (runs)):", "", *_frame_md(table)]
+            lines += [TABLE_CAPTIONS.get(name, CELL_CAPTION), "", *_frame_md(table)]
     lines += [f"- {n}." for n in f.notes] + ([""] if f.notes else [])
     return lines
 
