@@ -169,8 +169,17 @@ def published_lines(group: Group) -> list[str]:
                 continue
             rows.append([f"{env} ({label})", algo, f"{pub[0]:.1f} ± {pub[1]:.1f}" if pub else "– (not in the paper)",
                          f"{cell.mean:.1f} ± {cell.std:.1f} ({cell.seeds} seeds)" if cell else "no data at this budget"])
-    return lines + _md(["task (paper's row)", "algorithm", "published (paper, 1e6 steps)", f"ours ({steps} steps)"],
-                       rows)
+    lines += _md(["task (paper's row)", "algorithm", "published (paper, 1e6 steps)", f"ours ({steps} steps)"], rows)
+    from bench.report.references import PUBLISHED, TD3_PAPER
+
+    td3 = [[env, f"{PUBLISHED[env][0]:.2f}", f"{ours[(env, 'td3')].mean:.1f} ± {ours[(env, 'td3')].std:.1f} "
+                  f"({ours[(env, 'td3')].seeds} seeds)" if (env, "td3") in ours else "no data at this budget"]
+           for env in ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5") if PUBLISHED.get(env, ("", ""))[1] == TD3_PAPER]
+    if td3:
+        lines += [(f"TD3 on MuJoCo, published in the TD3 paper ({TD3_PAPER}; MuJoCo v1, where ours is v5; as held in "
+                  "bench/report/references.py, the leaderboard's normalisation references):"), "",
+                  *_md(["task", "td3 published (TD3 paper, 1e6 steps)", f"td3 ours ({steps} steps)"], td3)]
+    return lines
 
 
 def render(report: Report, db_label: str) -> str:

@@ -238,7 +238,7 @@ def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_li
             seconds, basis = (int(config["total_steps"]) - start) * sum(same) / len(same), "database"
         else:
             limit = (time_limits or {}).get(spec.env) or config.get("max_episode_steps") or \
-                suites.env_info(spec.env)["max_episode_steps"]
+                suites.env_info(spec.env)["max_episode_steps"] or 1000  # no registered limit: a common one
             entry = entries.get(speed_key(spec.algo, spec.env, config))
             basis = "speeds file"
             if entry is not None:
