@@ -75,14 +75,15 @@ campaign-estimate: $(STAMP)
 
 campaign-pybullet campaign-mujoco: campaign-%: $(STAMP)
 	$(BENCH) run --suite $* $(CAMPAIGN_GRID) --no-leaderboard --no-progress
-	@if [ "$(CAMPAIGN_COMMIT)" = 1 ]; then $(MAKE) --no-print-directory campaign-report && \
-		git add $(CAMPAIGN_OUT) && git commit -m "campaign: $* part ($(CAMPAIGN_STEPS) steps, $(CAMPAIGN_SEEDS) seeds)"; fi
+	@if [ "$(CAMPAIGN_COMMIT)" = 1 ]; then $(CAMPAIGN_REPORT) && git add $(CAMPAIGN_OUT) results/README.md && \
+		git commit -m "campaign: $* part ($(CAMPAIGN_STEPS) steps, $(CAMPAIGN_SEEDS) seeds)"; fi
 
 # Tables, figures and findings from the database alone (no run): regenerate them after any part.
+# (No $(MAKE) in a recipe line above: `make -n` runs such lines, and that one commits.)
+CAMPAIGN_REPORT = $(BENCH) plot --out $(CAMPAIGN_OUT)/plots && $(BENCH) leaderboard --out $(CAMPAIGN_OUT) && \
+                  $(BENCH) findings --out $(CAMPAIGN_OUT) --readme results/README.md
 campaign-report: $(STAMP)
-	$(BENCH) plot --out $(CAMPAIGN_OUT)/plots
-	$(BENCH) leaderboard --out $(CAMPAIGN_OUT)
-	$(BENCH) findings --out $(CAMPAIGN_OUT) --readme results/README.md
+	$(CAMPAIGN_REPORT)
 
 # The paper's protocol (1e6 steps, 10 seeds, evaluations every 5k with 10 episodes: the config defaults) on a
 # Ray cluster: make campaign-paper RAY_ADDRESS=HEAD:6379 PAPER_DB=postgresql://… PAPER_CHECKPOINTS=/shared/…
