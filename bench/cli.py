@@ -370,7 +370,10 @@ def cmd_run(args, console: Console) -> int:
     total_steps = sum(s.config["total_steps"] for s in todo)
     from bench.run.estimate import estimate
 
-    console.print(estimate(todo, args.workers, store).line(), soft_wrap=True)
+    try:
+        console.print(estimate(todo, args.workers, store).line(), soft_wrap=True)
+    except Exception as exc:  # noqa: BLE001 - an estimate that cannot be made never stops the grid
+        console.print(f"estimate: not available ({type(exc).__name__}: {exc})", soft_wrap=True)
     results = {}
     if todo:
         with LiveView(len(todo), total_steps, console=console, enabled=not args.no_progress) as view:

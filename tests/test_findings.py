@@ -127,7 +127,7 @@ def test_estimate_from_a_speeds_file_scaled_and_missing():
     assert e.basis == {"database": 0, "speeds file": 1, "scaled": 1}
     assert e.missing == ["ddpg on Pendulum-v1"]
     assert e.per_run[ref.run_id] == pytest.approx(100 * 0.002 + 900 * 0.01 + 2 * 1000 * 0.002)
-    scaled = 0.01 - 0.002 + 0.001  # ddpg's training step on the reference, with Hopper's env-step time
+    scaled = 0.01 - 0.002 + 0.001  # ddpg's training step on the reference, with Hopper's env-step time (medians)
     assert e.per_run[specs[1].run_id] == pytest.approx(100 * 0.001 + 900 * scaled + 2 * 1000 * 0.001)
     assert e.cpu_s == pytest.approx(sum(e.per_run.values()))
     line = e.line()

@@ -19,7 +19,7 @@ never guessed; each estimate line says what it rests on:
    out — 0.3–2.7 % of a run's wall time in the 30k campaign, README). Entries are keyed by algorithm,
    task and a digest of the config fields that change the cost of a step (:func:`speed_key`).
 3. **scaled** — no entry for the task but one for the algorithm on :data:`REFERENCE_ENV`: its training
-   cost there, with the reference task's random-step time swapped for this task's (from any entry on it).
+   cost there, with the reference task's random-step time swapped for this task's (medians over the entries).
 
 A run with none of these is counted as unestimated and named; the totals then cover the others only.
 """
@@ -69,7 +69,9 @@ def measure(config: dict, env: str, warmup: int = CALIBRATION_WARMUP, steps: int
     cfg = Config.from_dict(config)
     block = max(1, cfg.update_every)
     steps = max(steps, 2 * block) // block * block  # whole update blocks
-    cfg = dataclasses.replace(cfg, total_steps=warmup + steps + 1, start_steps=warmup, update_after=warmup,
+    # update_after = warmup + 1: the first update block runs at warmup + update_every, inside the timed
+    # training steps (at update_after = warmup it would run at step `warmup`, inside the random interval)
+    cfg = dataclasses.replace(cfg, total_steps=warmup + steps + 1, start_steps=warmup, update_after=warmup + 1,
                               eval_every=10**9, eval_episodes=1, model_warmup=0).validate()
     trainer = Trainer(cfg, env)
     marks: dict[int, float] = {}
@@ -83,7 +85,8 @@ def measure(config: dict, env: str, warmup: int = CALIBRATION_WARMUP, steps: int
     finally:
         trainer.close()
     return {"random_s": (marks[warmup] - marks[1]) / (warmup - 1),
-            "train_s": (marks[warmup + steps] - marks[warmup]) / steps, "warmup": warmup, "steps": steps}
+            "train_s": (marks[warmup + steps] - marks[warmup]) / steps, "warmup": warmup, "steps": steps,
+            "method": 2}  # 2: no update block inside the random interval (1, before: its first block was)
 
 
 def calibrate(pairs: list[tuple[str, str, dict]], path: Path = SPEEDS_FILE, log=print, warmup: int = CALIBRATION_WARMUP,
@@ -249,7 +252,7 @@ def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_li
                     missing[f"{spec.algo} on {spec.env}"] = None
                     continue
                 entry = {"random_s": random_on[spec.env],
-                         "train_s": ref["train_s"] - ref["random_s"] + random_on[spec.env]}
+                         "train_s": ref["train_s"] - random_on[REFERENCE_ENV] + random_on[spec.env]}
                 basis = "scaled"
             seconds = run_seconds(config, entry["random_s"], entry["train_s"], int(limit), start)
         est.per_run[spec.run_id] = seconds
