@@ -131,7 +131,7 @@ def test_estimate_from_a_speeds_file_scaled_and_missing():
     assert e.per_run[specs[1].run_id] == pytest.approx(100 * 0.001 + 900 * scaled + 2 * 1000 * 0.001)
     assert e.cpu_s == pytest.approx(sum(e.per_run.values()))
     line = e.line()
-    assert "CPU-hours" in line and "1 from speeds file, 1 from scaled" in line and "ddpg on Pendulum-v1" in line
+    assert "CPU-hours" in line and "1 from bench/run/speeds.json, 1 scaled from HalfCheetahBulletEnv-v0" in line and "ddpg on Pendulum-v1" in line
 
 
 def test_committed_speeds_file_is_a_measurement():
@@ -171,7 +171,7 @@ def test_estimate_is_printed_before_a_grid_and_uses_the_database(campaign):
     again = bench(campaign["tmp"], "run", *GRID, "--seeds", "3", "--out", str(campaign["out"]), "--estimate")
     assert again.returncode == 0, again.stderr
     # seed 2 of each algorithm: the same config as the finished seeds 0 and 1, so their measured speed counts
-    assert "4 run(s) to run" in again.stdout and "based on 4 from database" in again.stdout, again.stdout
+    assert "4 run(s) to run" in again.stdout and "based on 4 from finished runs of the same config in the database" in again.stdout, again.stdout
 
 
 def test_every_claim_section_renders_with_numbers(campaign):

@@ -140,7 +140,9 @@ class Estimate:
                     f"speed for {', '.join(self.missing)} (`bench run … --estimate --calibrate` measures them)")
         text = (f"estimate: {self.runs} run(s) to run, {self.steps:,} env steps: "
                 f"≈ {_num(self.cpu_s / 3600)} CPU-hours, ≈ {_hours(self.wall_s)} wall on {self.workers} worker(s)")
-        basis = ", ".join(f"{n} from {k}" for k, n in self.basis.items() if n)
+        words = {"database": "from finished runs of the same config in the database",
+                 "speeds file": "from bench/run/speeds.json", "scaled": f"scaled from {REFERENCE_ENV} in it"}
+        basis = ", ".join(f"{n} {words.get(k, k)}" for k, n in self.basis.items() if n)
         text += f" (based on {basis}" if basis else " (no measurement"
         text += f"; {self.runs - done} run(s) not estimated: no measured speed for {_missing(self.missing)}"\
             if self.missing else ""
