@@ -48,6 +48,7 @@ does not inflate the timings. FLOP counts are shape-determined, so a sample stan
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -148,6 +149,7 @@ class ComputeInstrument:
             raise ValueError("flop_every must be >= 1")
         self.flop_every = flop_every
         self.trainer = None
+        self._acting_flops = 0  # FLOPs of one numpy action (set on attach)
         self._restore: list[tuple[object, str]] = []
         self._handles: list = []
         self._group_of: dict[int, str] = {}
@@ -202,6 +204,11 @@ class ComputeInstrument:
         self._wrap(trainer, "env_step", "loop_env_step")
         self._wrap(trainer, "update_block", "loop_updates")
         self._wrap(learner, "explore", "action_selection")
+        # acting on one observation runs in numpy (algorithms.fastmlp.mlp_act), which the torch FLOP counter
+        # cannot see: its products are counted from the actor's layer sizes, 2·in·out per layer (what the
+        # counter gives the same MLP in torch, tests/test_compute.py)
+        sizes = getattr(getattr(getattr(learner.policy, "actor", None), "net", None), "sizes", None)
+        self._acting_flops = 2 * sum(a * b for a, b in itertools.pairwise(sizes)) if sizes else 0
         self._wrap(learner, "update", "update")
         self._wrap(learner, "compute_targets", "target_computation")
         self._wrap(learner, "critic_step", "critic_update")
@@ -272,7 +279,8 @@ class ComputeInstrument:
                 self.calls[phase] += 1
                 self.ns_all[phase] += dt
                 if sample:
-                    self.flops[(phase, "fwd")] += counter.forward
+                    self.flops[(phase, "fwd")] += counter.forward + (self._acting_flops if phase == "action_selection"
+                                                                     else 0)
                     self.flops[(phase, "bwd")] += counter.backward
                     self.flop_samples[phase] += 1
                     self._sampled_update = self._sampled_update or outer == "update"
