@@ -59,6 +59,8 @@ def build_parser() -> Parser:
     run.add_argument("--checkpoint-dir", default=None, metavar="PATH",
                      help="where run checkpoints go (default beside a SQLite --db, else --out; on a cluster: a "
                           "folder every node shares)")
+    run.add_argument("--gpus-per-run", type=float, default=0.0, metavar="F",
+                     help="--executor ray: GPUs each run's task reserves (default 0; the learners compute on the CPU)")
     run.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
     run.add_argument("--out", default="results", help="where leaderboards and run checkpoints go (default results/)")
     run.add_argument("--resume", action="store_true",
@@ -143,6 +145,8 @@ def build_parser() -> Parser:
                     help="--executor ray: the cluster (auto or host:port; default: start a local one)")
     tu.add_argument("--checkpoint-dir", default=None, metavar="PATH",
                     help="where run checkpoints go (default --out; on a cluster: a folder every node shares)")
+    tu.add_argument("--gpus-per-run", type=float, default=0.0, metavar="F",
+                    help="--executor ray: GPUs each run's task reserves (default 0; the learners compute on the CPU)")
     tu.add_argument("--retry-failed", type=int, default=0, metavar="R",
                     help="re-enqueue a trial whose process died, up to R times (default 0)")
     tu.add_argument("--heartbeat", type=positive_int("--heartbeat"), default=10,
@@ -289,6 +293,11 @@ def plan_run(args) -> tuple[list, str]:
 def check_executor_flags(args) -> None:
     if args.ray_address and args.executor != "ray":
         raise BadInput("--ray-address needs --executor ray")
+    gpus = getattr(args, "gpus_per_run", 0.0)
+    if not gpus >= 0 or gpus == float("inf"):
+        raise BadInput(f"--gpus-per-run {gpus:g}: expected a number >= 0 (GPUs each run's Ray task reserves)")
+    if gpus and args.executor != "ray":
+        raise BadInput("--gpus-per-run needs --executor ray (the local executor places nothing on GPUs)")
 
 
 def make_executor(args):
@@ -300,7 +309,7 @@ def make_executor(args):
     if args.checkpoint_dir:
         writable_dir(args.checkpoint_dir, "--checkpoint-dir")
     try:
-        return make(args.executor, args.workers, args.ray_address, args.checkpoint_dir)
+        return make(args.executor, args.workers, args.ray_address, args.checkpoint_dir, args.gpus_per_run)
     except RayUnavailable as exc:
         raise BadInput(str(exc)) from None
 
@@ -340,9 +349,7 @@ def cmd_run(args, console: Console) -> int:
                              total_steps=spec.config["total_steps"], suite=spec.suite)
     rows = {r["id"]: r for r in store.runs()}
     finished = [s for s in grid if rows.get(s.run_id, {}).get("status") in ("done", "diverged")]
-    held = [s for s in grid if s not in finished and live_owner(rows.get(s.run_id, {}))]
-    if args.executor == "ray":  # a Ray task waits out a held run's lease: its holder may be a dead remote worker
-        held = []
+    held = [s for s in grid if s not in finished and live_owner(rows.get(s.run_id, {}))]  # not submitted at all
     todo = [s for s in grid if s not in finished and s not in held]
     console.print(f"[bold]{len(grid)} run(s)[/]: {len(todo)} to run, {len(finished)} already finished"
                   + (f", {len(held)} being run by another process" if held else "") + f" (database {store.url})")
@@ -543,6 +550,7 @@ def _tune(args, console: Console) -> int:
         paths = report.write(tune.load_existing(args.study, args.storage), out_dir)
         console.print(f"written: {len(paths)} file(s) in {out_dir}")
         return 0
+    check_executor_flags(args)
     plan = _tune_plan(args)
     from bench.run.storage import Store
 

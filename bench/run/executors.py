@@ -148,13 +148,14 @@ def _terminate(procs) -> None:
 EXECUTORS = ("local", "ray")
 
 
-def make_executor(kind: str, workers: int, ray_address: str | None = None, checkpoint_dir: str | None = None):
+def make_executor(kind: str, workers: int, ray_address: str | None = None, checkpoint_dir: str | None = None,
+                  gpus_per_run: float = 0.0):
     """The executor ``bench run --executor KIND`` names (``ray``: :class:`bench.run.ray_executor.RayExecutor`,
     which joins its cluster here, so an unreachable one is reported before anything runs)."""
     if kind == "local":
         return LocalExecutor(workers, checkpoint_dir)
     from bench.run.ray_executor import RayExecutor
 
-    executor = RayExecutor(ray_address, workers=workers, checkpoint_dir=checkpoint_dir)
+    executor = RayExecutor(ray_address, workers=workers, gpus=gpus_per_run, checkpoint_dir=checkpoint_dir)
     executor.connect()
     return executor

@@ -123,6 +123,21 @@ def beat(store, run_id: str, owner: str) -> bool:
     return store._write(lambda conn: conn.execute(stmt).rowcount) == 1
 
 
+def owner_fence(run_id: str, owner: str):
+    """A :meth:`bench.run.storage.Store.fenced` check: the write goes ahead only while ``owner`` holds
+    ``run_id``, else :class:`ClaimLost` rolls it back. It is an ``UPDATE … WHERE owner = …`` (a beat) in the
+    write's own transaction: SQLite's ``BEGIN IMMEDIATE`` serialises it with any claim; on PostgreSQL it locks the
+    runs row, so a takeover either commits before it (the write is refused) or waits for the write to commit."""
+    r = runs_table
+
+    def fence(conn) -> None:
+        stmt = sa.update(r).where(r.c.id == run_id, r.c.owner == owner).values(heartbeat=_now())
+        if conn.execute(stmt).rowcount != 1:
+            raise ClaimLost(f"run {run_id}: another process took it over (write refused: {owner} no longer holds it)")
+
+    return fence
+
+
 def release(store, run_id: str, owner: str) -> None:
     """Give the claim back (the run stays as it is; a later process may resume it)."""
     r = runs_table

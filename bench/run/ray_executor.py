@@ -4,8 +4,8 @@ Same interface as :class:`bench.run.executors.LocalExecutor` (``run(specs, db_ur
 stop) -> {run_id: status}``); a task calls the same :func:`bench.run.worker.execute`, so claims, checkpoints,
 resume and failure isolation are the local ones. What Ray adds:
 
-* placement: a task asks for 1 CPU (and ``gpus`` GPUs, 0 by default); ``execute`` trains on one torch
-  thread. ``address`` is an existing cluster (``auto`` or ``host:port``); None starts a local one with
+* placement: a task asks for 1 CPU and ``gpus`` GPUs (``--gpus-per-run``, 0 by default: :func:`task_options`);
+  ``execute`` trains on one torch thread, on the CPU (a GPU request only reserves a device for scheduling). ``address`` is an existing cluster (``auto`` or ``host:port``); None starts a local one with
   ``workers`` CPUs.
 * worker death: Ray re-runs a task whose worker process died (``max_retries``, default 3; exceptions are not
   retried: ``execute`` records them as a failed run). The retried task claims the run once the dead
@@ -14,8 +14,13 @@ resume and failure isolation are the local ones. What Ray adds:
 * paths: every node must see the database and the checkpoint directory (a server URL such as
   ``postgresql://…`` and a shared folder, ``--checkpoint-dir``); relative SQLite paths and folders are
   made absolute on the driver.
-* progress: tasks send their events to one small actor (:class:`_Events`), which the driver drains into
-  ``on_event``: the rich live view shows remote runs as it shows local ones.
+* progress: tasks send their events to one small actor (:class:`_Events`: no CPU, restarted if its process
+  dies), which the driver drains into ``on_event``: the rich live view shows remote runs as it shows local ones.
+  The stream is only a view: statuses come from the tasks' results and the database, so a lost actor or a
+  failed call loses events, never results; once the actor is gone for good, the driver shows each run's step
+  from the database instead (:class:`_Stream`).
+* held runs: a run another process holds (a live lease, :func:`bench.run.leases.live_owner`) is not submitted;
+  it comes back "held" with a note, and a later call runs it once that lease has expired.
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ from bench.run.grid import RunSpec
 
 Event = tuple  # (run_id, kind, step, total, last_return)
 FINAL = ("done", "failed", "diverged", "held")
+EVENTS_ACTOR = {"num_cpus": 0, "max_restarts": 3, "max_task_retries": 3}
+"""The event actor's options: it needs no CPU slot (never takes one from a run) and is restarted (its
+pending calls retried) when its process dies; its buffered events are lost then, the runs go on."""
 PASSED_ENV = ("OVERBENCH_LEASE_S",)
 """Driver environment variables a task sees too (workers of a ``ray start`` cluster inherit its own)."""
 
@@ -54,7 +62,7 @@ def _remote_functions():
     """The task and the event actor, defined on first use (``import ray`` only when Ray is asked for)."""
     import ray
 
-    @ray.remote
+    @ray.remote(**EVENTS_ACTOR)
     class _Events:
         """Collects task events in order; the driver takes them with :meth:`drain`."""
 
@@ -90,7 +98,10 @@ class _ActorQueue:
         self.actor, self.last = actor, None
 
     def put(self, event) -> None:
-        self.last = self.actor.put.remote(event)
+        try:
+            self.last = self.actor.put.remote(event)
+        except Exception:  # noqa: BLE001, S110 - a lost progress event never fails a run
+            pass
 
     def flush(self) -> None:
         import ray
@@ -137,6 +148,7 @@ class RayExecutor:
         tasks still running are cancelled, their runs left to the caller)."""
         import ray
 
+        from bench.run.leases import live_owner
         from bench.run.storage import Store
 
         self.connect()
@@ -144,20 +156,28 @@ class RayExecutor:
         db_url = absolute_db_url(db_url)
         root = str(Path(self.checkpoint_dir or results_dir).absolute())
         store = Store(db_url)
-        events = _Events.remote()
-        task = run_task.options(num_gpus=self.gpus) if self.gpus else run_task
-        refs = {task.remote(spec, db_url, root, events): spec for spec in specs}
         statuses: dict[str, str] = {}
-
-        def drain() -> None:
-            for ev in ray.get(events.drain.remote()):
-                if ev[1] not in FINAL:  # the final event comes from the task's result, once
-                    on_event(ev)
-
+        submit = []
+        for spec in specs:  # a run another process holds is left to it (a later call takes it once its lease expires)
+            row = store.get_run(spec.run_id) or {}
+            holder = live_owner(row)
+            if holder is None:
+                submit.append(spec)
+                continue
+            step = int(row.get("step") or 0)
+            message = (f"run {spec.run_id} is held by {holder} (its lease is live): not submitted; "
+                       "run the command again once that lease has expired")
+            on_event((spec.run_id, "note", step, spec.config["total_steps"], message))
+            on_event((spec.run_id, "held", step, spec.config["total_steps"], None))
+            statuses[spec.run_id] = "held"
+        self.events = _Events.remote()
+        stream = _Stream(self.events, store, on_event)
+        task = run_task.options(**task_options(self.gpus))
+        refs = {task.remote(spec, db_url, root, self.events): spec for spec in submit}
         try:
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=len(refs), timeout=0.25, fetch_local=False)
-                drain()
+                stream.pump(refs.values())
                 for ref in ready:
                     spec = refs.pop(ref)
                     try:
@@ -175,7 +195,10 @@ class RayExecutor:
             raise
         finally:
             store.close()
-            ray.kill(events)
+            try:
+                ray.kill(self.events)
+            except Exception:  # noqa: BLE001, S110 - already gone
+                pass
         return statuses
 
     @staticmethod
@@ -194,6 +217,87 @@ class RayExecutor:
 
         for ref in refs:
             ray.cancel(ref, force=True)  # kills the worker; its claim goes with it (dead process)
+
+
+def task_options(gpus: float = 0.0) -> dict:
+    """A run task's resource request: 1 CPU and ``gpus`` GPUs (``--gpus-per-run``; Ray then sets
+    ``CUDA_VISIBLE_DEVICES`` for the task, but the learners compute on the CPU: the request only reserves devices)."""
+    if not gpus >= 0:
+        raise ValueError(f"gpus per run must be >= 0, got {gpus!r}")
+    return {"num_cpus": 1, "num_gpus": float(gpus)}
+
+
+class _Stream:
+    """The driver's side of the event actor: one ``drain`` call in flight at a time (events stay in order), a
+    failed or slow call skipped, never awaited for long. Once a call fails with the actor dead for good (its
+    restarts spent, or killed without restart), the stream is *lost*: a note says so, and from then on each
+    running run's new evaluations come from the database's metrics rows (``eval`` events: ``bench tune``'s pruner
+    still sees them), every ``poll_s`` seconds, until its task returns."""
+
+    def __init__(self, actor, store, on_event: Callable[[Event], None], patience_s: float = 30.0,
+                 poll_s: float = 2.0):
+        self.actor, self.store, self.on_event, self.patience_s, self.poll_s = actor, store, on_event, patience_s, poll_s
+        self.pending, self.since, self.lost, self.polled = None, 0.0, False, 0.0
+        self.evaluated: dict[str, int] = {}  # run id -> last evaluation step passed on
+
+    def pump(self, running) -> None:
+        import time
+
+        import ray
+
+        if self.lost:
+            return self._from_database(running)
+        if self.pending is None:
+            try:
+                self.pending, self.since = self.actor.drain.remote(), time.monotonic()
+            except Exception as exc:  # noqa: BLE001 - the handle itself refuses: the actor is gone
+                return self._lose(exc)
+        done, _ = ray.wait([self.pending], timeout=0)
+        if not done:
+            if time.monotonic() - self.since > self.patience_s:
+                self.pending = None  # a call lost in a restart: ask again
+            return None
+        ref, self.pending = self.pending, None
+        try:
+            items = ray.get(ref)
+        except ray.exceptions.ActorDiedError as exc:
+            return self._lose(exc)
+        except ray.exceptions.RayError:
+            return None  # one failed call (e.g. during a restart): the next one asks again
+        for ev in items:
+            if ev[1] not in FINAL:  # the final event comes from the task's result, once
+                self.on_event(ev)
+            if ev[1] == "eval":
+                self.evaluated[ev[0]] = max(self.evaluated.get(ev[0], 0), ev[2])
+        return None
+
+    def _lose(self, exc: BaseException) -> None:
+        self.lost = True
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        message = (f"the progress stream of the Ray tasks is lost ({type(exc).__name__}: {first}); "
+                   "evaluations come from the database now, results are unaffected")
+        self.on_event(("", "note", 0, None, message))
+
+    def _from_database(self, running) -> None:
+        import time
+
+        import sqlalchemy as sa
+
+        from bench.run.schema import metrics_table as m
+
+        if time.monotonic() - self.polled < self.poll_s:
+            return
+        self.polled = time.monotonic()
+        specs = {spec.run_id: spec for spec in running}
+        if not specs:
+            return
+        query = (sa.select(m.c.run_id, m.c.step, m.c.value).where(m.c.name == "eval_return", m.c.run_id.in_(specs))
+                 .order_by(m.c.run_id, m.c.step))
+        for row in self.store._read(query):
+            run_id, step = row["run_id"], int(row["step"])
+            if step > self.evaluated.get(run_id, 0):
+                self.evaluated[run_id] = step
+                self.on_event((run_id, "eval", step, specs[run_id].config["total_steps"], row["value"]))
 
 
 def _probe(address: str, timeout_s: float = 5.0) -> None:

@@ -13,6 +13,7 @@ write that still finds the database locked is retried with exponential backoff.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import random
@@ -179,6 +180,9 @@ class Store:
         url: SQLAlchemy database URL. For a SQLite file, its parent directory is created.
     """
 
+    fence: Callable[[Connection], None] | None = None
+    """Run first in every write transaction (:meth:`fenced`); it raises to abort the write."""
+
     def __init__(self, url: str = DEFAULT_URL):
         self.url = url
         self.engine = make_engine(url)
@@ -209,13 +213,22 @@ class Store:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def fenced(self, fence: Callable[[Connection], None]) -> Store:
+        """This store (same engine; close only the original) with ``fence(conn)`` run first in each of its write
+        transactions, e.g. :func:`bench.run.leases.owner_fence`: the check and the write commit together or not at all."""
+        twin = copy.copy(self)
+        twin.fence = fence
+        return twin
+
     def _write(self, fn: Callable[[Connection], T], retry_if: Callable[[DBAPIError], bool] = _is_locked) -> T:
-        """Run ``fn(conn)`` in one write transaction, retrying with backoff while the database is locked."""
+        """Run ``fn(conn)`` in one write transaction (after :attr:`fence`), retrying with backoff while locked."""
         for attempt in range(WRITE_TRIES):
             try:
                 with self.engine.connect() as conn:
                     conn.execution_options(overbench_write=True)
                     with conn.begin():
+                        if self.fence is not None:
+                            self.fence(conn)
                         return fn(conn)
             except DBAPIError as e:
                 if not retry_if(e) or attempt == WRITE_TRIES - 1:

@@ -176,21 +176,28 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
     from algorithms.trainer import Diverged, Trainer
     from bench.measure.compute import ComputeInstrument
     from bench.measure.instruments import InstrumentConfig, OverestimationInstrument
-    from bench.run.leases import ClaimLost, Heartbeat, claim, claim_within_lease, new_owner, release
+    from bench.run.leases import (
+        ClaimLost,
+        Heartbeat,
+        claim,
+        claim_within_lease,
+        new_owner,
+        owner_fence,
+        release,
+    )
     from bench.run.storage import Store
 
     torch.set_num_threads(1)
     store = Store(db_url)
     cfg = Config.from_dict(spec.config)
     row = store.get_run(spec.run_id) or {}
-    ckpt_path = Path(row["checkpoint"]) if row.get("checkpoint") else run_dir(results_dir, spec.run_id) / "checkpoint.pt"
 
     def emit(kind: str, step: int, ret=None) -> None:
         if events is not None:
             events.put((spec.run_id, kind, step, cfg.total_steps, ret))
 
     def note(step: int, message: str) -> None:
-        store.log_event(spec.run_id, message)
+        data.log_event(spec.run_id, message)
         emit("note", step, message)
 
     if not row:  # the driver registers every run first: this worker sees another database
@@ -202,6 +209,9 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
     if not (claim_within_lease if wait_for_lease else claim)(store, spec.run_id, owner):
         emit("held", int(row.get("step") or 0))
         return "held"
+    data = store.fenced(owner_fence(spec.run_id, owner))  # every write of this run's data: only while we hold it
+    row = store.get_run(spec.run_id) or row  # as the last holder left it
+    ckpt_path, ckpt_note = choose_checkpoint(row.get("checkpoint"), run_dir(results_dir, spec.run_id) / "checkpoint.pt")
     trainer = None
     instrument = OverestimationInstrument(InstrumentConfig(  # overestimation columns in every metrics row
         expansion=cfg.instrument_every > 0, bias=cfg.instrument_every > 0, every=max(cfg.instrument_every, 1),
@@ -210,8 +220,10 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
     heartbeat = Heartbeat(store, spec.run_id, owner)
     try:
         with heartbeat:
-            store.mark_running(spec.run_id, host=socket.gethostname(), versions=package_versions())
-            store.set_checkpoint(spec.run_id, str(ckpt_path))
+            data.mark_running(spec.run_id, host=socket.gethostname(), versions=package_versions())
+            data.set_checkpoint(spec.run_id, str(ckpt_path))
+            if ckpt_note:
+                note(int(row.get("step") or 0), f"run {spec.run_id}: {ckpt_note}")
             removed = remove_stale_temp_files(ckpt_path.parent)
             if removed:
                 note(0, f"run {spec.run_id}: removed {removed} temporary checkpoint file(s) a killed writer left")
@@ -230,23 +242,23 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
                 compute.load_state_dict(state["compute"])  # stats cover every segment of a resumed run
             if state is not None:
                 instrument.load_state_dict(state.get("instrument"), trainer)  # its reservoir, where portable
-            store.truncate_metrics(spec.run_id, after_step=trainer.step)
-            store.set_step(spec.run_id, trainer.step)
+            data.truncate_metrics(spec.run_id, after_step=trainer.step)
+            data.set_step(spec.run_id, trainer.step)
             emit("start", trainer.step)
 
             def on_eval(step: int, row: dict) -> None:
                 heartbeat.check()  # never write after another process took the run over
-                store.log_metrics(spec.run_id, step, row)
+                data.log_metrics(spec.run_id, step, row)
                 save_checkpoint(ckpt_path, {**trainer.state_dict(), "compute": compute.state_dict(),
                                             "instrument": instrument.state_dict()})
-                store.set_step(spec.run_id, step)
+                data.set_step(spec.run_id, step)
                 emit("eval", step, row["eval_return"])
 
             trainer.train(on_eval=on_eval, on_progress=lambda step, ret: emit("progress", step, ret))
             heartbeat.check()
             if trainer.step > start_step or not store.has_run_stats(spec.run_id):
-                store.log_run_stats(spec.run_id, compute.totals())
-            store.mark_done(spec.run_id)
+                data.log_run_stats(spec.run_id, compute.totals())
+            data.mark_done(spec.run_id)
             previous(ckpt_path).unlink(missing_ok=True)  # a finished run keeps only its final checkpoint
         emit("done", trainer.step)
         return "done"
@@ -255,20 +267,46 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
         print(f"overbench: {exc}", flush=True)
         return "held"
     except Diverged as exc:
-        store.mark_failed(spec.run_id, str(exc), status="diverged", step=exc.step)
-        emit("diverged", exc.step)
-        return "diverged"
+        return _record_failure(data, spec.run_id, str(exc), "diverged", exc.step, emit)
     except Exception as exc:  # noqa: BLE001 - isolate the failure to this run
-        step = trainer.step if trainer is not None else 0
-        message = f"{type(exc).__name__}: {exc}"
-        store.mark_failed(spec.run_id, message + "\n" + traceback.format_exc(limit=8), step=step)
-        emit("failed", step)
-        return "failed"
+        message = f"{type(exc).__name__}: {exc}\n" + traceback.format_exc(limit=8)
+        return _record_failure(data, spec.run_id, message, "failed", trainer.step if trainer is not None else 0, emit)
     finally:
         release(store, spec.run_id, owner)
         instrument.close()
         if trainer is not None:
             trainer.close()
+
+
+def _record_failure(data, run_id: str, message: str, status: str, step: int, emit) -> str:
+    """Mark the run ``status`` (failed or diverged) through the fenced store; "held" if the run was taken over."""
+    from bench.run.leases import ClaimLost
+
+    try:
+        data.mark_failed(run_id, message, status=status, step=step)
+    except ClaimLost as exc:  # the new holder owns its status now
+        print(f"overbench: {exc}", flush=True)
+        emit("held", step)
+        return "held"
+    emit(status, step)
+    return status
+
+
+def choose_checkpoint(stored: str | None, default: Path) -> tuple[Path, str | None]:
+    """Where a run's checkpoint lives, and a note saying why when the run has a stored path (a resume).
+
+    The stored path (``runs.checkpoint``) wins when a checkpoint (or its previous one) exists there: the run
+    continues where it was written, whatever ``--checkpoint-dir`` says now. Otherwise ``default`` (under the
+    checkpoint directory of this call): the stored path is another machine's local folder, or was moved."""
+    if not stored:
+        return default, None
+    path = Path(stored)
+    if path.exists() or previous(path).exists():
+        return path, f"checkpoint from the stored path {path} (runs.checkpoint; it exists here)"
+    if path == default:
+        return default, None
+    return default, (f"checkpoint under the checkpoint directory: {default} (the stored path {path} "
+                     "does not exist here)")
 
 
 def _safe_url(url: str) -> str:
