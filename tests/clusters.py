@@ -57,7 +57,8 @@ def stop_group(pgid: int, grace: float = 3.0) -> None:
 
 # ------------------------------------------------------------------------------------------------ Ray
 class RayCluster:
-    """A head node on loopback: ``address`` for ``--ray-address``; its processes form group ``pgid``."""
+    """A head node on loopback with 2 CPUs and 1 declared GPU (a resource Ray schedules by, no device: the
+    ``--gpus-per-run`` test): ``address`` for ``--ray-address``; its processes form group ``pgid``."""
 
     def __init__(self, address: str, pgid: int, temp: str):
         self.address, self.pgid, self.temp = address, pgid, temp
@@ -78,7 +79,7 @@ def ray_cluster():
     port = free_port()
     started = time.monotonic()
     proc = subprocess.Popen([str(ray_bin), "start", "--head", "--port", str(port), "--node-ip-address", "127.0.0.1",
-                             "--num-cpus", "2", "--include-dashboard=false", "--disable-usage-stats",
+                             "--num-cpus", "2", "--num-gpus", "1", "--include-dashboard=false", "--disable-usage-stats",
                              "--temp-dir", str(Path(temp) / "t")],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})

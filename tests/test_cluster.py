@@ -244,3 +244,89 @@ def test_bare_postgresql_url_uses_the_installed_driver():
     assert make_url(resolve(url)).drivername == want
     assert with_available_driver(make_url("postgresql+pg8000://h/db")).drivername == "postgresql+pg8000"
     assert resolve("sqlite:///x.db") == "sqlite:///x.db"
+
+
+# ------------------------------------------------------------------------------------------------ review items
+def test_owner_fenced_writes_on_postgres(postgres):
+    """The two-owner check of tests/test_fencing.py on PostgreSQL: a takeover waits for the open write (the fence
+    locks the runs row), and the old owner's writes are refused after it."""
+    from tests.test_fencing import two_owners_on_one_run
+
+    store = Store(postgres.new_database())
+    try:
+        two_owners_on_one_run(store)
+    finally:
+        store.close()
+
+
+def _tiny_specs(store: Store, total: int, seeds: int) -> list:
+    cfg = apply_overrides(registry.parse("ddpg").config(), [f"total_steps={total}", "eval_every=250", *OVERRIDES])
+    specs = make_grid([("ddpg", cfg)], ["Pendulum-v1"], list(range(seeds)))
+    for spec in specs:
+        store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=spec.seed, config=spec.config,
+                         total_steps=total)
+    return specs
+
+
+def test_event_actor_killed_mid_grid_loses_no_result_and_gpu_requests_reach_ray(ray_here, tmp_path):
+    """The progress actor is killed twice mid-grid: once restartable (it comes back and events flow again), then
+    for good (the driver says so and reads evaluations from the database). The grid completes with every
+    result in the DB. Each run asks for the cluster's one (declared) GPU, so Ray runs them one after the other."""
+    import ray
+
+    from bench.run.ray_executor import RayExecutor
+
+    store = Store(f"sqlite:///{tmp_path / 'overbench.db'}")
+    specs = _tiny_specs(store, total=1000, seeds=2)
+    executor = RayExecutor(ray_here.address, gpus=1, checkpoint_dir=str(tmp_path / "shared"))
+    events: list[tuple] = []
+    kills: dict[str, int] = {}
+
+    def on_event(event) -> None:
+        events.append(event)
+        if event[1] != "eval":
+            return
+        if "restart" not in kills:
+            ray.kill(executor.events, no_restart=False)
+            kills["restart"] = len(events)
+        elif "dead" not in kills:  # an evaluation that came through the restarted actor
+            ray.kill(executor.events, no_restart=True)
+            kills["dead"] = len(events)
+
+    statuses = executor.run(specs, store.url, str(tmp_path / "unused"), on_event)
+    assert statuses == {s.run_id: "done" for s in specs}
+    assert set(kills) == {"restart", "dead"}
+    lost = [i for i, ev in enumerate(events) if ev[1] == "note" and "progress stream" in str(ev[4])]
+    assert len(lost) == 1 and lost[0] >= kills["dead"]  # the restartable kill did not lose the stream
+    after = {(ev[0], ev[2]) for ev in events[lost[0]:] if ev[1] == "eval"}  # evaluations read from the database
+    assert after and all(0 < step <= 1000 for _, step in after)
+    rows = [store.get_run(s.run_id) for s in specs]
+    for spec, row in zip(specs, rows):
+        assert row["status"] == "done" and row["step"] == 1000 and row["owner"] is None
+        assert eval_steps(store, spec.run_id) == [250, 500, 750, 1000] and store.has_run_stats(spec.run_id)
+    first, second = sorted(rows, key=lambda r: r["started"])
+    assert second["started"] >= first["finished"]  # one GPU, one run at a time (2 CPUs would allow two)
+    store.close()
+
+
+def test_a_held_run_is_not_submitted_and_runs_once_its_lease_expires(ray_here, tmp_path):
+    from bench.run.ray_executor import RayExecutor
+
+    store = Store(f"sqlite:///{tmp_path / 'overbench.db'}")
+    (spec,) = _tiny_specs(store, total=250, seeds=1)
+    holder = "elsewhere/0-0:123:abcd"  # a live process of another machine
+    with store.engine.begin() as conn:
+        conn.execute(sa.update(runs_table).values(owner=holder, heartbeat=datetime.now(timezone.utc)))
+    events: list[tuple] = []
+    executor = RayExecutor(ray_here.address, checkpoint_dir=str(tmp_path / "shared"))
+    assert executor.run([spec], store.url, str(tmp_path), events.append) == {spec.run_id: "held"}
+    assert [ev[1] for ev in events] == ["note", "held"] and "not submitted" in events[0][4]
+    row = store.get_run(spec.run_id)
+    assert row["owner"] == holder and row["started"] is None and row["status"] == "queued"
+
+    expired = datetime.now(timezone.utc) - timedelta(seconds=leases.LEASE_S + 1)  # the holder stopped beating
+    with store.engine.begin() as conn:
+        conn.execute(sa.update(runs_table).values(heartbeat=expired))
+    assert executor.run([spec], store.url, str(tmp_path), events.append) == {spec.run_id: "done"}
+    assert store.get_run(spec.run_id)["status"] == "done" and eval_steps(store, spec.run_id) == [250]
+    store.close()

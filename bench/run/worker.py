@@ -3,10 +3,12 @@
 :func:`execute` trains one :class:`~bench.run.grid.RunSpec` to completion (or resumes it from its
 checkpoint) with the measuring instruments attached, and writes its metrics rows, run stats and final
 status to the database. It first *claims* the run (:mod:`bench.run.leases`), so two processes never
-train one run at once.
+train one run at once, and every write of the run's data is fenced by that claim
+(:func:`~bench.run.leases.owner_fence`: checked in the write's own transaction; a worker taken over writes nothing more).
 
 Checkpoints live beside the database (:func:`checkpoint_root`: ``<db folder>/runs/<run-id>/``), whatever
-``--out`` is, and the runs row records the path. Each is written atomically (temp file, fsync, rename;
+``--out`` is, and the runs row records the path; a resume uses that stored path where a checkpoint exists
+there, else the checkpoint root of this call (:func:`choose_checkpoint`). Each is written atomically (temp file, fsync, rename;
 the previous one is kept as ``checkpoint.prev.pt``) and carries a SHA-256 of its payload and the digest
 of the config it belongs to: a truncated, altered or foreign checkpoint is detected, reported and never
 used (the previous one is tried next, then a fresh start), and the report lands in ``run_events``.
