@@ -159,7 +159,7 @@ def test_task_options_request_the_gpus():
 
     assert task_options() == {"num_cpus": 1, "num_gpus": 0.0}
     assert task_options(0.5) == {"num_cpus": 1, "num_gpus": 0.5}
-    for bad in (-1.0, float("nan")):
+    for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError):
             task_options(bad)
 

@@ -5,8 +5,8 @@ stop) -> {run_id: status}``); a task calls the same :func:`bench.run.worker.exec
 resume and failure isolation are the local ones. What Ray adds:
 
 * placement: a task asks for 1 CPU and ``gpus`` GPUs (``--gpus-per-run``, 0 by default: :func:`task_options`);
-  ``execute`` trains on one torch thread, on the CPU (a GPU request only reserves a device for scheduling). ``address`` is an existing cluster (``auto`` or ``host:port``); None starts a local one with
-  ``workers`` CPUs.
+  ``execute`` trains on one torch thread, on the CPU (a GPU request only reserves a device for scheduling).
+  ``address`` is an existing cluster (``auto`` or ``host:port``); None starts a local one with ``workers`` CPUs.
 * worker death: Ray re-runs a task whose worker process died (``max_retries``, default 3; exceptions are not
   retried: ``execute`` records them as a failed run). The retried task claims the run once the dead
   worker's claim is free (at once on the same host; after one lease elsewhere,
@@ -170,6 +170,9 @@ class RayExecutor:
             on_event((spec.run_id, "note", step, spec.config["total_steps"], message))
             on_event((spec.run_id, "held", step, spec.config["total_steps"], None))
             statuses[spec.run_id] = "held"
+        if not submit:
+            store.close()
+            return statuses
         self.events = _Events.remote()
         stream = _Stream(self.events, store, on_event)
         task = run_task.options(**task_options(self.gpus))
@@ -222,8 +225,8 @@ class RayExecutor:
 def task_options(gpus: float = 0.0) -> dict:
     """A run task's resource request: 1 CPU and ``gpus`` GPUs (``--gpus-per-run``; Ray then sets
     ``CUDA_VISIBLE_DEVICES`` for the task, but the learners compute on the CPU: the request only reserves devices)."""
-    if not gpus >= 0:
-        raise ValueError(f"gpus per run must be >= 0, got {gpus!r}")
+    if not 0 <= gpus < float("inf"):
+        raise ValueError(f"gpus per run must be a finite number >= 0, got {gpus!r}")
     return {"num_cpus": 1, "num_gpus": float(gpus)}
 
 
