@@ -180,7 +180,10 @@ class RayExecutor:
         try:
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=len(refs), timeout=0.25, fetch_local=False)
-                stream.pump(refs.values())
+                if ready:  # a finished task flushed its events to the actor: deliver them before its final event
+                    stream.flush([refs[ref] for ref in ready])
+                else:
+                    stream.pump(refs.values())
                 for ref in ready:
                     spec = refs.pop(ref)
                     try:
@@ -260,19 +263,43 @@ class _Stream:
             if time.monotonic() - self.since > self.patience_s:
                 self.pending = None  # a call lost in a restart: ask again
             return None
+        self._take(0)
+        return None
+
+    def flush(self, finished, timeout_s: float = 10.0) -> None:
+        """Deliver every event already in the actor (the call in flight may predate a finished task's last
+        events: it, then one more), each waited on for at most ``timeout_s``; lost: read the database now."""
+        if self.lost:
+            self.polled = 0.0
+            return self._from_database(finished)
+        for _ in range(2):
+            if self.pending is None:
+                try:
+                    self.pending = self.actor.drain.remote()
+                except Exception as exc:  # noqa: BLE001
+                    return self._lose(exc)
+            if self._take(timeout_s) is False:
+                return None
+        return None
+
+    def _take(self, timeout_s: float) -> bool:
+        """Get the call in flight and pass its events on; False if it failed or timed out."""
+        import ray
+
         ref, self.pending = self.pending, None
         try:
-            items = ray.get(ref)
+            items = ray.get(ref, timeout=timeout_s) if timeout_s else ray.get(ref)
         except ray.exceptions.ActorDiedError as exc:
-            return self._lose(exc)
-        except ray.exceptions.RayError:
-            return None  # one failed call (e.g. during a restart): the next one asks again
+            self._lose(exc)
+            return False
+        except ray.exceptions.RayError:  # one failed or slow call (e.g. during a restart): the next one asks again
+            return False
         for ev in items:
             if ev[1] not in FINAL:  # the final event comes from the task's result, once
                 self.on_event(ev)
             if ev[1] == "eval":
                 self.evaluated[ev[0]] = max(self.evaluated.get(ev[0], 0), ev[2])
-        return None
+        return True
 
     def _lose(self, exc: BaseException) -> None:
         self.lost = True
