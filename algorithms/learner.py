@@ -176,11 +176,11 @@ class ActorCritic:
     # -- acting -------------------------------------------------------------------------
     def act(self, obs_O: np.ndarray) -> np.ndarray:
         """Deterministic action [A] in [-1, 1] for evaluation (numpy on the actor's weight views)."""
-        return self.policy.act_one(obs_O)
+        return self.policy.act_one(np.ravel(obs_O))
 
     def explore(self, obs_O: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Behaviour action [A] in [-1, 1] (Gaussian noise, or a sample from π; noise from ``rng``)."""
-        return self.policy.explore_one(obs_O, rng)
+        return self.policy.explore_one(np.ravel(obs_O), rng)
 
     @torch.no_grad()
     def q_values(self, obs_BO: np.ndarray, act_BA: np.ndarray) -> np.ndarray:

@@ -42,8 +42,6 @@ class DeterministicPolicy(nn.Module):
         self.cfg = cfg
         self.actor = DeterministicActor(obs_dim, act_dim, cfg.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
-        self._actor_params = self.actor.net._detached  # detached views: no graph, no look-ups when acting
-        self._actor_numpy = self.actor.net._numpy
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
 
     def target_action(self, next_obs_MO: torch.Tensor) -> torch.Tensor:
@@ -73,11 +71,11 @@ class DeterministicPolicy(nn.Module):
 
     def act(self, obs_BO: torch.Tensor) -> torch.Tensor:
         """μ(s) [B, A] without autograd (detached weight views, see :func:`mlp_infer`)."""
-        return mlp_infer(obs_BO, self._actor_params, "tanh")
+        return mlp_infer(obs_BO, self.actor.net._detached, "tanh")
 
     def act_one(self, obs_O: np.ndarray) -> np.ndarray:
         """μ(s) [A] for one observation (numpy, :func:`mlp_act`)."""
-        return mlp_act(obs_O, self._actor_numpy, "tanh")
+        return mlp_act(obs_O, self.actor.net._numpy, "tanh")
 
     def explore_one(self, obs_O: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """clip(μ(s) + ε, −1, 1) [A], ε ~ N(0, act_noise²) from ``rng``."""
@@ -93,8 +91,6 @@ class EntropyPolicy(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden)
-        self._actor_params = self.actor.net._detached
-        self._actor_numpy = self.actor.net._numpy
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(cfg.alpha))), requires_grad=cfg.autotune_alpha)
         self.alpha_opt = FusedAdam([self.log_alpha], lr=cfg.alpha_lr)
@@ -145,16 +141,16 @@ class EntropyPolicy(nn.Module):
 
     def act(self, obs_BO: torch.Tensor) -> torch.Tensor:
         """tanh(μ(s)) [B, A], without autograd."""
-        out = mlp_infer(obs_BO, self._actor_params)
+        out = mlp_infer(obs_BO, self.actor.net._detached)
         return torch.tanh(out[:, : self.actor.act_dim])
 
     def act_one(self, obs_O: np.ndarray) -> np.ndarray:
         """tanh(μ(s)) [A] for one observation (numpy, :func:`mlp_act`)."""
-        return np.tanh(mlp_act(obs_O, self._actor_numpy)[: self.actor.act_dim])
+        return np.tanh(mlp_act(obs_O, self.actor.net._numpy)[: self.actor.act_dim])
 
     def explore_one(self, obs_O: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """a = tanh(μ + σ ε) [A], ε ~ N(0, I) from ``rng``, log σ clamped as in the update; no log π."""
-        out = mlp_act(obs_O, self._actor_numpy)
+        out = mlp_act(obs_O, self.actor.net._numpy)
         A = self.actor.act_dim
         std = np.exp(np.clip(out[A:], LOG_STD_MIN, LOG_STD_MAX))
         u = out[:A] + std * rng.standard_normal(A).astype(np.float32)

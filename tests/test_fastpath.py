@@ -319,6 +319,22 @@ def test_acting_equals_the_actor(algo_id):
     np.testing.assert_allclose(noisy, np.clip(expected + cfg.act_noise * eps, -1, 1), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("algo_id", ["ddpg", "sac"])
+def test_acting_of_a_copied_learner_follows_the_copy(algo_id):
+    import copy
+
+    learner = ActorCritic(apply_overrides(parse(algo_id).config(), {"hidden": "8,8"}), OBS, ACT)
+    twin = copy.deepcopy(learner)
+    with torch.no_grad():
+        for p in twin.policy.actor.parameters():
+            p.add_(0.3)
+    obs = np.ones(OBS, dtype=np.float32)
+    batch = twin.policy.act(torch.from_numpy(obs)[None])[0].numpy()
+    np.testing.assert_allclose(twin.act(obs), batch, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(twin.act(obs[None]), batch, rtol=1e-5, atol=1e-6)  # any shape of one observation
+    assert np.abs(learner.act(obs) - batch).max() > 1e-3
+
+
 def test_sac_acting_equals_the_policy():
     cfg = apply_overrides(parse("sac").config(), {"hidden": "16,16"})
     learner = ActorCritic(cfg, OBS, ACT)
