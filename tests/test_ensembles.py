@@ -22,7 +22,7 @@ from algorithms.networks import CriticSet
 from algorithms.quantiles import quantile_huber_loss
 from algorithms.registry import name_for, parse
 from algorithms.trainer import Trainer
-from tests.test_fastpath import ReferenceUpdate, fast_params, plain_mlp, ref_params
+from tests.test_fastpath import ReferenceUpdate, assert_updates_match, plain_mlp
 from tests.test_learners import GAMMA, episodes, fill_buffer, hand_window
 
 OBS, ACT, B = 3, 2, 20
@@ -267,22 +267,7 @@ def test_ensemble_update_equals_reference(algo_id, overrides):
             p.add_(0.3 * torch.randn(p.shape, generator=gen))
     ref = EnsembleReference(learner)
     buf = fill_buffer(episodes(seed=1))
-    for update in range(3):
-        batch = buf.sample(B, learner.cfg.n, GAMMA)
-        torch.manual_seed(10 + update)
-        stats = learner.update(batch)
-        torch.manual_seed(10 + update)
-        expected = ref.update(batch)
-        assert stats.critic_loss == pytest.approx(expected["critic_loss"], rel=1e-5, abs=1e-6)
-        assert stats.target_mean == pytest.approx(float(expected["target"].mean()), rel=1e-5, abs=1e-6)
-        for i, k in enumerate(learner.backup.ks):
-            assert stats.backups[k] == pytest.approx(float(expected["q_hat"][:, i].mean()), rel=1e-5, abs=1e-6)
-        assert (stats.actor_loss is None) == (expected["actor_loss"] is None)
-        if expected["actor_loss"] is not None:
-            assert stats.actor_loss == pytest.approx(expected["actor_loss"], rel=1e-5, abs=1e-6)
-        got, want = fast_params(learner), ref_params(ref)
-        for name in want:
-            torch.testing.assert_close(got[name], want[name], rtol=1e-5, atol=1e-6, msg=f"{algo_id} {name}")
+    assert_updates_match(learner, ref, buf, 3, algo_id)
 
 
 def test_quantile_q_values_are_critic_ones_mean():

@@ -184,16 +184,11 @@ def ref_params(ref):
     return {k: v.detach().clone() for k, v in out.items()}
 
 
-@pytest.mark.parametrize("algo_id", ["ddpg", "mddpg-3", "mmddpg-4-avg", "mmddpg-4-min", "mmddpg-4-avg1",
-                                     "td3", "sac", "sac-3-avg"])
-def test_fast_update_equals_reference(algo_id):
-    cfg = apply_overrides(parse(algo_id).config(), {"hidden": "16,16", "gamma": str(GAMMA)})
-    torch.manual_seed(0)
-    learner = ActorCritic(cfg, OBS, ACT)
-    ref = ReferenceUpdate(learner)
-    buf = fill_buffer(episodes(seed=1))  # windows cut by a termination, a truncation and the newest step
-    for update in range(2):
-        batch = buf.sample(B, cfg.n, GAMMA)
+def assert_updates_match(learner, ref, buf, updates: int, label: str, same_keys: bool = False) -> None:
+    """``updates`` updates of the learner and of its reference on the same batches and torch seeds: losses,
+    targets, backups and every parameter afterwards equal to float32 tolerance."""
+    for update in range(updates):
+        batch = buf.sample(B, learner.cfg.n, GAMMA)
         torch.manual_seed(10 + update)
         stats = learner.update(batch)
         torch.manual_seed(10 + update)
@@ -206,9 +201,21 @@ def test_fast_update_equals_reference(algo_id):
         if expected["actor_loss"] is not None:
             assert stats.actor_loss == pytest.approx(expected["actor_loss"], rel=1e-5, abs=1e-6)
         got, want = fast_params(learner), ref_params(ref)
-        assert got.keys() == want.keys()
+        if same_keys:
+            assert got.keys() == want.keys()
         for name in want:
-            torch.testing.assert_close(got[name], want[name], rtol=1e-5, atol=1e-6, msg=f"{algo_id} {name}")
+            torch.testing.assert_close(got[name], want[name], rtol=1e-5, atol=1e-6, msg=f"{label} {name}")
+
+
+@pytest.mark.parametrize("algo_id", ["ddpg", "mddpg-3", "mmddpg-4-avg", "mmddpg-4-min", "mmddpg-4-avg1",
+                                     "td3", "sac", "sac-3-avg"])
+def test_fast_update_equals_reference(algo_id):
+    cfg = apply_overrides(parse(algo_id).config(), {"hidden": "16,16", "gamma": str(GAMMA)})
+    torch.manual_seed(0)
+    learner = ActorCritic(cfg, OBS, ACT)
+    ref = ReferenceUpdate(learner)
+    buf = fill_buffer(episodes(seed=1))  # windows cut by a termination, a truncation and the newest step
+    assert_updates_match(learner, ref, buf, 2, algo_id, same_keys=True)
     assert learner.updates == 2
 
 
