@@ -74,17 +74,23 @@ CAMPAIGN_GRID      = --seeds $(CAMPAIGN_SEEDS) --steps $(CAMPAIGN_STEPS) --eval-
                      --workers $(CAMPAIGN_WORKERS) --out $(CAMPAIGN_OUT) --campaign --set $(CAMPAIGN_SET)
 BENCH             := $(VENV)/bin/bench
 CAMPAIGN_PATHS     = $(CAMPAIGN_OUT) results/README.md
+# The run DB is committed packed (overbench.db.xz, ~9x smaller; bench db pack/unpack); git ignores overbench.db,
+# the working copy every target below reads and resumes. A fresh clone unpacks it first (campaign-db).
+CAMPAIGN_DB        = $(CAMPAIGN_OUT)/overbench.db
 
-.PHONY: campaign-estimate campaign-pybullet campaign-mujoco campaign-report campaign-paper campaign-paper-estimate
-campaign: $(STAMP)
+.PHONY: campaign-db campaign-estimate campaign-pybullet campaign-mujoco campaign-report campaign-paper campaign-paper-estimate
+campaign-db: $(STAMP)
+	@test -f $(CAMPAIGN_DB) || test ! -f $(CAMPAIGN_DB).xz || $(BENCH) db unpack --db sqlite:///$(CAMPAIGN_DB)
+
+campaign: campaign-db
 	@$(call campaign_parts,$(CAMPAIGN_SUITES),$(CAMPAIGN_REPORT) || status=1;)
 
-campaign-estimate: $(STAMP)
+campaign-estimate: campaign-db
 	@for part in $(CAMPAIGN_GROUPS); do group=$${part%%:*}; algos=$${part\#*:}; for suite in $(CAMPAIGN_SUITES); do \
 		echo "== campaign part: $$group on $$suite ($$algos)"; \
 		$(BENCH) run --suite $$suite --algos $$algos $(CAMPAIGN_GRID) --estimate || exit $$?; done; done
 
-campaign-pybullet campaign-mujoco: campaign-%: $(STAMP)
+campaign-pybullet campaign-mujoco: campaign-%: campaign-db
 	@$(call campaign_parts,$*,)
 
 # $(call campaign_parts,SUITES,LAST): every group on every suite (group-major), each part committed when
@@ -102,13 +108,13 @@ campaign_parts = status=0; for part in $(CAMPAIGN_GROUPS); do group=$${part%%:*}
 			else echo "campaign: the report after $$group on $$suite failed (see above)"; status=1; fi; fi; \
 	done; done; $(2) exit $$status
 
-# Tables, figures and findings from the database alone (no run): regenerate them after any part.
+# Tables, figures and findings from the database alone (no run), and the packed DB: regenerate them after any part.
 # (No $(MAKE) in a recipe line above: `make -n` runs such lines, and that one commits.)
 CAMPAIGN_REPORT = $(BENCH) plot --out $(CAMPAIGN_OUT)/plots && $(BENCH) leaderboard --out $(CAMPAIGN_OUT) && \
                   $(BENCH) findings --out $(CAMPAIGN_OUT) --readme results/README.md \
                   --plan-suites $(subst $(space),$(comma),$(strip $(CAMPAIGN_SUITES))) --plan-algos $(CAMPAIGN_ALGOS) \
-                  --plan-seeds $(CAMPAIGN_SEEDS)
-campaign-report: $(STAMP)
+                  --plan-seeds $(CAMPAIGN_SEEDS) && $(BENCH) db pack --db sqlite:///$(CAMPAIGN_DB)
+campaign-report: campaign-db
 	$(CAMPAIGN_REPORT)
 
 # The paper's protocol (1e6 steps, 10 seeds, evaluations every 5k with 10 episodes: the config defaults) on a

@@ -169,6 +169,12 @@ def build_parser() -> Parser:
     tu.add_argument("--heartbeat", type=positive_int("--heartbeat"), default=10,
                     help="seconds between trial heartbeats; a trial silent for 3x this is failed (default 10)")
     tu.add_argument("--report", action="store_true", help="only rebuild the summary of --study from storage")
+
+    db = sub.add_parser("db", help="pack a SQLite run database into <file>.xz (how a campaign is committed), or back")
+    db.add_argument("action", choices=["pack", "unpack"])
+    db.add_argument("--db", default=None, help="SQLite database URL (default sqlite:///<out>/overbench.db)")
+    db.add_argument("--out", default="results", help="folder of the default database (default results/)")
+    db.add_argument("--force", action="store_true", help="unpack: replace a database that is there")
     return p
 
 
@@ -182,6 +188,11 @@ def require_db(db: str) -> None:
 
     path = sqlite_file(db)
     if path is not None and (not path or not os.path.exists(path)):
+        from bench.run.archive import packed_path
+
+        if path and packed_path(path).is_file():
+            raise BadInput(f"no database at {db}, but its packed copy is beside it: "
+                           f"`bench db unpack --db {db}` (or `make campaign-db`) first")
         raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
 
 
@@ -687,8 +698,27 @@ def _tune(args, console: Console) -> int:
     return 1 if made.get("FAIL") else 0
 
 
+def cmd_db(args, console: Console) -> int:
+    from bench.run import archive
+    from bench.run.storage import sqlite_file
+
+    db = args.db or default_db(args.out)
+    path = sqlite_file(db)
+    if not path:
+        raise BadInput(f"bench db {args.action} works on a SQLite file, not {db}")
+    try:
+        if args.action == "pack":
+            written = archive.pack(path)
+        else:
+            written = archive.unpack(path, force=args.force)
+    except archive.ArchiveError as e:
+        raise BadInput(str(e)) from None
+    console.print(f"written: {written} ({written.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
 COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard, "plot": cmd_plot, "findings": cmd_findings,
-            "profile": cmd_profile, "perf": cmd_perf, "tune": cmd_tune}
+            "profile": cmd_profile, "perf": cmd_perf, "tune": cmd_tune, "db": cmd_db}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -357,7 +357,16 @@ def test_campaign_targets_go_on_after_a_failed_part_and_stop_on_bad_input(tmp_pa
     assert make("campaign-pybullet", [0])[0] == 0
     rc, calls = make("campaign", [0, 1])  # the second part (core on mujoco) has a failed run
     runs = [c for c in calls if c[0] == "run"]
-    assert rc == 1 and len(runs) == 10 and [c[0] for c in calls[10:]] == ["plot", "leaderboard", "findings"]
+    assert rc == 1 and len(runs) == 10 and [c[0] for c in calls[10:]] == ["plot", "leaderboard", "findings", "db"]
+    assert calls[-1][:2] == ["db", "pack"]  # the report ends by packing the DB that is committed
+    assert not any(c[:2] == ["db", "unpack"] for c in calls)  # no packed copy: nothing to unpack
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "overbench.db.xz").touch()  # a fresh clone: only the committed, packed copy
+    rc, calls = make("campaign-pybullet", [0])
+    assert rc == 0 and calls[0][:3] == ["db", "unpack", "--db"] and calls[1][0] == "run"
+    (tmp_path / "out" / "overbench.db").touch()  # a working copy is there: it is never replaced
+    rc, calls = make("campaign-pybullet", [0])
+    assert rc == 0 and calls[0][0] == "run"
     rc, calls = make("campaign-pybullet", [0, 2])
     assert rc == 2 and len(calls) == 2
     rc, calls = make("campaign-mujoco", [130])

@@ -1,0 +1,102 @@
+"""`bench db pack|unpack` (bench/run/archive.py): the committed campaign's DB as one xz file, and back."""
+
+from __future__ import annotations
+
+import lzma
+import sqlite3
+
+import pytest
+
+from bench.cli import main
+from bench.run import archive
+from bench.run.storage import Store
+
+
+def _db(path, runs=3):
+    with Store(f"sqlite:///{path}") as store:
+        for i in range(runs):
+            rid = f"ddpg__E__s{i}"
+            store.upsert_run(rid, algo="ddpg", env="E", seed=i, config={"seed": i}, total_steps=1000)
+            store.log_metrics(rid, 1000, {"eval_return": float(i), "q_mean": 0.5 * i})
+    return path
+
+
+def _rows(path):
+    """(run ids, every metrics row) of the database at ``path``."""
+    with sqlite3.connect(path) as c:
+        return ([r[0] for r in c.execute("SELECT id FROM runs ORDER BY id")],
+                c.execute("SELECT * FROM metrics ORDER BY run_id, step, name").fetchall())
+
+
+def test_pack_then_unpack_gives_the_same_runs_and_metrics(tmp_path):
+    db = _db(tmp_path / "a" / "overbench.db")
+    packed = archive.pack(db)
+    assert packed == tmp_path / "a" / "overbench.db.xz"
+    with lzma.open(packed) as z:
+        assert z.read(16) == b"SQLite format 3\x00"  # a whole SQLite file inside
+    assert not list(packed.parent.glob(".overbench*"))  # no temporary left behind
+    out = archive.unpack(tmp_path / "b" / "overbench.db", source=packed)
+    assert _rows(out) == _rows(db)
+    with sqlite3.connect(out) as c:
+        assert c.execute("PRAGMA journal_mode").fetchone()[0] == "delete"  # self-contained, no -wal needed
+
+
+def test_pack_sees_writes_still_in_the_wal(tmp_path):
+    """The snapshot is SQLite's online backup: a run another connection committed that is still only in the
+    -wal (not checkpointed into the main file) is in the packed copy."""
+    db = _db(tmp_path / "overbench.db", runs=1)
+    writer = sqlite3.connect(db)
+    writer.execute("PRAGMA journal_mode=WAL")
+    writer.execute("PRAGMA wal_autocheckpoint=0")
+    writer.execute("INSERT INTO runs (id, algo, env, seed, config, status, step, total_steps) "
+                   "SELECT 'td3__E__s0', 'td3', env, seed, config, status, step, total_steps FROM runs")
+    writer.commit()
+    assert (tmp_path / "overbench.db-wal").stat().st_size > 0
+    with sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True) as main_file_only:
+        assert [r[0] for r in main_file_only.execute("SELECT id FROM runs")] == ["ddpg__E__s0"]
+    archive.pack(db)
+    writer.close()
+    ids, _ = _rows(archive.unpack(tmp_path / "copy.db", source=f"{db}.xz"))
+    assert ids == ["ddpg__E__s0", "td3__E__s0"]
+
+
+def test_unpack_never_replaces_a_database_unless_forced(tmp_path):
+    db = _db(tmp_path / "overbench.db", runs=2)
+    archive.pack(db)
+    _db(tmp_path / "other.db", runs=5)
+    (tmp_path / "other.db").replace(db)  # the working copy now holds runs the packed one does not
+    before = db.read_bytes()
+    with pytest.raises(archive.ArchiveError, match="--force"):
+        archive.unpack(db)
+    assert db.read_bytes() == before
+    archive.unpack(db, force=True)
+    assert len(_rows(db)[0]) == 2
+
+
+def test_unpack_rejects_a_file_that_is_not_a_packed_database(tmp_path):
+    bad = tmp_path / "overbench.db.xz"
+    bad.write_bytes(b"not xz")
+    with pytest.raises(archive.ArchiveError, match="cannot unpack"):
+        archive.unpack(tmp_path / "overbench.db")
+    with lzma.open(bad, "wb") as z:
+        z.write(b"neither is this SQLite")
+    with pytest.raises(archive.ArchiveError, match="cannot unpack"):
+        archive.unpack(tmp_path / "overbench.db")
+    assert not (tmp_path / "overbench.db").exists() and not list(tmp_path.glob(".overbench*"))
+
+
+def test_cli_db_pack_unpack_and_their_bad_input(tmp_path, capsys):
+    db = _db(tmp_path / "overbench.db")
+    assert main(["db", "pack", "--out", str(tmp_path)]) == 0
+    db.unlink()
+    # a reading command names the way out instead of "no database"
+    assert main(["leaderboard", "--out", str(tmp_path)]) == 2
+    assert "bench db unpack --db" in capsys.readouterr().err
+    assert main(["db", "unpack", "--out", str(tmp_path)]) == 0
+    assert main(["db", "unpack", "--out", str(tmp_path)]) == 2  # there now: not replaced
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--force" in err and "Traceback" not in err
+    assert main(["db", "pack", "--db", "postgresql://h/d"]) == 2
+    assert main(["db", "pack", "--out", str(tmp_path / "none")]) == 2
+    assert main(["db", "squash"]) == 2
+    assert "pack" in capsys.readouterr().err
