@@ -77,25 +77,110 @@ def test_per_run_thirds_and_matrix_by_hand():
     assert everything.to_dict() == {"a": 3.5, "b": 20.0}  # the NaN row is left out
     assert claims.per_run(frame, "m", "early").set_index("run_id")["value"].to_dict() == {"a": 1.5, "b": 10.0}
     assert claims.per_run(frame, "m", "late").set_index("run_id")["value"].to_dict() == {"a": 5.5, "b": 30.0}
-    m, tasks, seeds = claims.matrix(claims.per_run(frame, "m"), "x")
-    assert m.tolist() == [[3.5], [20.0]] and tasks == ["E"] and seeds == {"E": [0, 1]}
+    sel = claims.matrix(claims.per_run(frame, "m"), "x")
+    assert sel.values.tolist() == [[3.5], [20.0]] and sel.tasks == ["E"] and sel.seeds == {"E": [0, 1]}
+    assert sel.left_out == {}
     assert claims.per_run(frame, "absent").empty
 
 
+def _values(counts: dict[str, dict[str, int]]) -> pd.DataFrame:
+    """``algo -> task -> k``: runs of seeds 0..k-1, value 100 × task index + seed (so a cut is visible)."""
+    return pd.DataFrame([(a, t, s, 100.0 * i + s) for a, per in counts.items() for i, (t, k) in enumerate(per.items())
+                         for s in range(k)], columns=["algo", "env", "seed", "value"])
+
+
 def test_a_partial_cell_is_left_out_not_cutting_every_task():
-    """5 runs on A and B, 2 on C (a cell a partial campaign has not finished): A and B at 5 runs, C left out;
-    with 2 runs on A, B and C instead, all three at 2 (more runs covered: 6 > 5)."""
-    rows = [("x", t, s, 10 * i + s) for i, (t, k) in enumerate([("A", 5), ("B", 5), ("C", 2)]) for s in range(k)]
-    values = pd.DataFrame(rows, columns=["algo", "env", "seed", "value"])
-    m, tasks, seeds = claims.matrix(values, "x")
-    assert tasks == ["A", "B"] and m.shape == (5, 2) and seeds["B"] == [0, 1, 2, 3, 4]
-    even = pd.DataFrame([("x", t, s, 1.0) for t in "ABC" for s in range(2)] + [("x", "A", s, 1.0) for s in range(2, 4)],
-                        columns=["algo", "env", "seed", "value"])
-    assert claims.matrix(even, "x")[1] == ["A", "B", "C"] and claims.matrix(even, "x")[0].shape == (2, 3)
-    # paired: y lacks B's runs beyond 1, so both are compared on the tasks both keep
-    y = pd.DataFrame([("y", "A", s, 0.0) for s in range(5)] + [("y", "B", 0, 0.0)], columns=values.columns)
-    mx, my, tasks, _, _ = claims.paired(pd.concat([values, y]), "x", "y")
-    assert tasks == ["A"] and mx.shape == (5, 1) and my.shape == (5, 1)
+    """5 runs on A and B, 2 on C (a cell a partial campaign has not finished): A and B at 5 runs (10 runs covered
+    > 3 tasks × 2 = 6), C left out with its 2."""
+    sel = claims.matrix(_values({"x": {"A": 5, "B": 5, "C": 2}}), "x")
+    assert sel.tasks == ["A", "B"] and sel.values.shape == (5, 2) and sel.seeds["B"] == [0, 1, 2, 3, 4]
+    assert sel.values[:, 1].tolist() == [100, 101, 102, 103, 104] and sel.left_out == {"C": 2}
+    # all counts at most FEW_CI = 3: the most runs covered, 2 × 3 tasks = 6 > 3 × 1
+    assert claims.matrix(_values({"x": {"A": 3, "B": 2, "C": 2}}), "x").tasks == ["A", "B", "C"]
+
+
+@pytest.mark.parametrize("counts, runs, tasks, left_out", [
+    # 4 tasks × 5 + 4 × 3: 24 runs at 3 > 20 at 5, but 3 runs per task is too few for any verdict: 5 on 4 tasks
+    ({**{t: 5 for t in "ABCD"}, **{t: 3 for t in "EFGH"}}, 5, list("ABCD"), {t: 3 for t in "EFGH"}),
+    ({"A": 4, "B": 2}, 4, ["A"], {"B": 2}),              # above FEW_CI beats 2 runs on 2 tasks (4 runs each way)
+    ({"A": 8, "B": 4}, 4, ["A", "B"], {}),               # a tie in runs covered (8 = 4 × 2): the more tasks
+    ({"A": 2, "B": 1}, 1, ["A", "B"], {}),               # a tie below FEW_CI too (2 = 1 × 2): the more tasks
+    ({**{t: 6 for t in "ABCDEFG"}, "H": 5}, 6, list("ABCDEFG"), {"H": 5}),  # 42 runs > 40 without a plan
+])
+def test_run_count_rule_by_hand(counts, runs, tasks, left_out):
+    sel = claims.matrix(_values({"x": counts}), "x")
+    assert (sel.runs, sel.tasks, sel.left_out) == (runs, tasks, left_out)
+    assert all(s == list(range(runs)) for s in sel.seeds.values())
+
+
+def test_planned_runs_cap_the_count():
+    """7 tasks × 6 seeds + 1 × 5 with 5 planned: every task at 5 (seeds 0–4), none pushed out by a 6th seed."""
+    sel = claims.matrix(_values({"x": {**{t: 6 for t in "ABCDEFG"}, "H": 5}}), "x", max_runs=5)
+    assert sel.runs == 5 and sel.tasks == list("ABCDEFGH") and sel.left_out == {}
+    assert sel.seeds["A"] == [0, 1, 2, 3, 4] and sel.values[:, 0].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_a_seed_run_twice_counts_once():
+    """Two runs of (x, A, seed 0): one counts (the larger run id), so A has 2 runs, not 3."""
+    v = pd.DataFrame({"run_id": ["r0b", "r0a", "r1"], "algo": "x", "env": "A", "seed": [0, 0, 1],
+                      "value": [7.0, 5.0, 1.0]})
+    sel = claims.matrix(v, "x")
+    assert sel.runs == 2 and sel.values[:, 0].tolist() == [7.0, 1.0] and sel.seeds == {"A": [0, 1]}
+
+
+def test_paired_chooses_both_counts_and_the_tasks_together():
+    # y has 1 run on B: (5, 5) on A beats (5, 1) on A, B (1 run per task is too few); C is x's alone
+    v = _values({"x": {"A": 5, "B": 5, "C": 2}, "y": {"A": 5, "B": 1}})
+    sx, sy = claims.paired(v, "x", "y")
+    assert sx.tasks == sy.tasks == ["A"] and sx.values.shape == sy.values.shape == (5, 1)
+    assert sx.left_out == {"B": 5, "C": 2} and sy.left_out == {"B": 1, "C": 0}
+    # 5 and 4 runs on A and B: both tasks, each side at its own count (5/4), x not cut to y's 4
+    sx, sy = claims.paired(_values({"x": {"A": 5, "B": 5}, "y": {"A": 4, "B": 4}}), "x", "y")
+    assert (sx.runs, sy.runs, sx.tasks) == (5, 4, ["A", "B"])
+
+
+@pytest.mark.parametrize("y_counts, tasks, runs", [
+    # (6, 1) on A, C covers 2 × 7 = 14 runs, (1, 5) on B, D 12, (1, 1) on all 8: A, C whichever is named first
+    ({"A": 1, "B": 5, "C": 1, "D": 5}, ["A", "C"], (6, 1)),
+    # (6, 1) on A, C and (1, 6) on B, D tie in everything but the names: the alphabetically first set
+    ({"A": 1, "B": 6, "C": 1, "D": 6}, ["A", "C"], (6, 1)),
+])
+def test_paired_does_not_depend_on_the_order(y_counts, tasks, runs):
+    v = _values({"x": {"A": 6, "B": 1, "C": 6, "D": 1}, "y": y_counts})
+    sx, sy = claims.paired(v, "x", "y")
+    ty, tx = claims.paired(v, "y", "x")
+    assert sx.tasks == sy.tasks == tx.tasks == ty.tasks == tasks
+    assert (sx.runs, sy.runs) == (tx.runs, ty.runs) == runs
+    assert sx.values.tolist() == tx.values.tolist() and sy.values.tolist() == ty.values.tolist()
+
+
+def test_comparisons_report_the_seeds_of_each_side():
+    """poi_ci: x at seeds 0–4, y at 0–2 (5/3 runs) on A, B; the row says so and why it is inconclusive;
+    the task only x has is named as left out."""
+    est = claims.poi_ci(_values({"x": {"A": 5, "B": 5, "C": 4}, "y": {"A": 3, "B": 3}}), "x", "y")
+    assert [s.seeds for s in est.sides] == [{"A": [0, 1, 2, 3, 4], "B": [0, 1, 2, 3, 4]}, {"A": [0, 1, 2], "B": [0, 1, 2]}]
+    assert est.runs == 3 and est.runs_label == "5/3" and est.tasks == ["A", "B"]
+    assert findings._seeds(est) == "x 0–4 / y 0–2 on 2 task(s); left out: C (x 4, y 0 runs)"
+    finding = claims.Finding(0, "c", [claims._row("P(x > y)", est, 0.5, ">")])
+    assert "| 5/3 | x 0–4 / y 0–2 on 2 task(s); left out: C (x 4, y 0 runs) | inconclusive (3 run(s) per task: " \
+           "too few) |" in "\n".join(findings._finding_lines(finding))
+    mean = claims.mean_ci(_values({"x": {"A": 5, "B": 5, "C": 3}}), "x")
+    assert findings._seeds(mean) == "seeds 0–4 on 2 task(s); left out: C (3 runs)" and mean.runs_label == "5"
+
+
+def test_claim_compute_drops_missing_times_and_reports_each_sides_seeds():
+    """mddpg-4 1 ms per update on seeds 0–3 (seed 4's time missing), td3 2 ms on seeds 0–4: −1 ms, CI [−1, −1],
+    over 4/5 runs: confirmed (the paper: less)."""
+    rs = pd.DataFrame([(f"{a}{s}", a, "E", s, 1.0, 1.0, np.nan if (a, s) == ("mddpg-4", 4) else ms)
+                       for a, ms in (("mddpg-4", 1.0), ("td3", 2.0)) for s in range(5)],
+                      columns=["run_id", "algo", "env", "seed", "fp_per_critic_update", "bp_per_critic_update",
+                               "ms_per_update"])
+    f = claims.claim_compute(rs, ["mddpg-4", "td3"], lambda a: None)
+    (row,) = f.rows
+    e = row.estimate
+    assert (e.point, e.lo, e.hi) == (-1.0, -1.0, -1.0) and row.verdict == CONFIRMED
+    assert [s.seeds for s in e.sides] == [{"E": [0, 1, 2, 3]}, {"E": [0, 1, 2, 3, 4]}] and e.runs_label == "4/5"
+    assert findings._seeds(e) == "mddpg-4 0–3 / td3 0–4 on 1 task(s)"
 
 
 def test_claims_without_their_algorithms_say_no_data():

@@ -8,7 +8,8 @@ metrics rows (the instrument columns of :mod:`bench.measure.instruments`) and ru
 evaluations (``early``/``late``: over the first / last third of them). Runs are the unit of the bootstrap.
 
 **Intervals.** A quantity of one algorithm is a score matrix ``[runs, tasks]`` (runs in seed order, cut to
-one run count for all its tasks, tasks with fewer runs left out: :func:`matrix`); its estimate is the mean
+one run count for all its tasks, tasks with fewer runs left out, by the rule of :mod:`bench.report.selection`:
+:func:`matrix`; two algorithms compared per task share the tasks: :func:`paired`); its estimate is the mean
 with a 95 % stratified-bootstrap CI (:func:`bench.report.stats.stratified_bootstrap_ci`). Two algorithms
 are compared per task by the probability of improvement P(X > Y) with its CI
 (:func:`~bench.report.stats.probability_of_improvement_ci`), which needs no common scale across tasks,
@@ -16,8 +17,8 @@ or by the difference of means with independent stratified resampling (:func:`dif
 
 **Verdict rule** (:func:`verdict`): a claim "statistic > value" is *confirmed* when the whole CI lies above
 the value, *not confirmed* when it lies below, *inconclusive* otherwise (and always with at most
-:data:`~bench.report.model.FEW_CI` = 3 runs per task: a bootstrap of so few runs understates the
-uncertainty, as the leaderboard says). "<" mirrors it. "≈" (non-inferiority, claim 3's "comparable"):
+:data:`~bench.report.model.FEW_CI` = 3 runs per task, on the side with fewer for a comparison: a bootstrap of
+so few runs understates the uncertainty, as the leaderboard says). "<" mirrors it. "≈" (non-inferiority, claim 3's "comparable"):
 not confirmed when the CI of P(X > Y) lies below 0.5, confirmed when its lower end is at least
 0.5 − :data:`MARGIN`, inconclusive otherwise. Several rows of one claim combine by :func:`combine`.
 """
@@ -33,6 +34,7 @@ import pandas as pd
 
 from bench.report import stats
 from bench.report.model import BOOT_REPS, BOOT_SEED, CONFIDENCE, FEW_CI
+from bench.report.selection import Selection, matrix, paired
 
 CONFIRMED, NOT_CONFIRMED, INCONCLUSIVE, NO_DATA = "confirmed", "not confirmed", "inconclusive", "no data at this budget"
 MARGIN = 0.2
@@ -46,15 +48,29 @@ class Estimate:
     point: float
     lo: float
     hi: float
-    runs: int
-    """Runs per task used (one count for every task used, :func:`matrix`)."""
-    tasks: list[str]
-    seeds: dict[str, list[int]] = field(default_factory=dict)
-    """task -> seeds of the runs used."""
+    sides: list[Selection]
+    """The runs behind it, on the same tasks: one selection for a mean (:func:`matrix`), ``[X, Y]`` for a
+    comparison (:func:`paired`); each with its own run count, seeds and tasks left out."""
+
+    @property
+    def runs(self) -> int:
+        """Runs per task of the side with fewest (what the verdict rule's "too few" looks at)."""
+        return min(s.runs for s in self.sides)
+
+    @property
+    def runs_label(self) -> str:
+        """Runs per task: ``"5"``, or per side ``"5/3"`` (X/Y) when they differ."""
+        counts = [s.runs for s in self.sides]
+        return str(counts[0]) if len(set(counts)) == 1 else "/".join(map(str, counts))
+
+    @property
+    def tasks(self) -> list[str]:
+        return self.sides[0].tasks
 
     @property
     def degenerate(self) -> bool:
-        return self.runs < 2
+        """No side has 2 runs per task: the bootstrap has nothing to resample."""
+        return all(s.runs < 2 for s in self.sides)
 
 
 @dataclass
@@ -122,63 +138,28 @@ def per_run(frame: pd.DataFrame, column: str, part: str = "all") -> pd.DataFrame
     return pd.DataFrame(rows, columns=cols)
 
 
-def matrix(values: pd.DataFrame, algo: str, tasks: list[str] | None = None) -> tuple[np.ndarray, list[str],
-                                                                                   dict[str, list[int]]]:
-    """``[runs, tasks]`` of ``algo``'s per-run values in seed order, the tasks used, and the seeds per task.
-
-    Tasks default to those where ``algo`` has values. The matrix needs one run count ``n`` for every task: it is
-    the count that covers the most runs (``n`` × tasks with at least ``n`` runs; ties go to the larger ``n``),
-    each such task cut to its first ``n`` seeds, and tasks with fewer runs left out, so a cell a partial campaign
-    has not finished does not cut every other task of the algorithm to its count (a complete grid: every task,
-    as before). The tasks left out are the ones missing from the returned list."""
-    mine = values[values["algo"] == algo]
-    tasks = sorted(mine["env"].unique()) if tasks is None else [t for t in tasks if t in set(mine["env"])]
-    if not tasks:
-        return np.zeros((0, 0)), [], {}
-    per_task = {t: mine[mine["env"] == t].sort_values("seed") for t in tasks}
-    counts = {t: len(g) for t, g in per_task.items()}
-    n = max(set(counts.values()), key=lambda k: (k * sum(c >= k for c in counts.values()), k))
-    tasks = [t for t in tasks if counts[t] >= n]
-    m = np.stack([per_task[t]["value"].to_numpy(dtype=float)[:n] for t in tasks], axis=1)
-    return m, tasks, {t: per_task[t]["seed"].astype(int).tolist()[:n] for t in tasks}
-
-
-def paired(values: pd.DataFrame, x: str, y: str) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, list[int]],
-                                                            dict[str, list[int]]]:
-    """:func:`matrix` of ``x`` and of ``y`` on the same tasks (those both keep), for per-task comparisons."""
-    shared = sorted(set(values.loc[values["algo"] == x, "env"]) & set(values.loc[values["algo"] == y, "env"]))
-    for _ in range(len(shared) + 1):  # each pass can only drop tasks, so this settles
-        mx, tx, sx = matrix(values, x, shared)
-        my, ty, sy = matrix(values, y, tx)
-        if ty == tx:
-            return mx, my, tx, sx, sy
-        shared = ty
-    return mx, my, [], {}, {}
-
-
 def _rng(*key: str) -> np.random.Generator:
     return np.random.default_rng([BOOT_SEED, zlib.crc32(":".join(key).encode())])
 
 
 def mean_ci(values: pd.DataFrame, algo: str, key: str = "", reps: int = BOOT_REPS) -> Estimate | None:
     """Mean over ``algo``'s runs and tasks with a stratified-bootstrap CI; None without values."""
-    m, tasks, seeds = matrix(values, algo)
-    if not tasks:
+    sel = matrix(values, algo)
+    if not sel.tasks:
         return None
-    point, lo, hi = stats.stratified_bootstrap_ci(m, stats.mean_score, reps=reps, confidence=CONFIDENCE,
+    point, lo, hi = stats.stratified_bootstrap_ci(sel.values, stats.mean_score, reps=reps, confidence=CONFIDENCE,
                                                   rng=_rng("mean", key, algo))
-    return Estimate(point, lo, hi, m.shape[0], tasks, seeds)
+    return Estimate(point, lo, hi, [sel])
 
 
 def poi_ci(values: pd.DataFrame, x: str, y: str, key: str = "", reps: int = BOOT_REPS) -> Estimate | None:
     """P(X > Y) over the tasks both have (:func:`paired`), with its CI; None when they share no task."""
-    mx, my, tasks, seeds, seeds_y = paired(values, x, y)
-    if not tasks:
+    sx, sy = paired(values, x, y)
+    if not sx.tasks:
         return None
-    point, lo, hi = stats.probability_of_improvement_ci(mx, my, reps=reps, confidence=CONFIDENCE,
+    point, lo, hi = stats.probability_of_improvement_ci(sx.values, sy.values, reps=reps, confidence=CONFIDENCE,
                                                         rng=_rng("poi", key, x, y))
-    merged = {t: sorted(set(seeds[t]) | set(seeds_y[t])) for t in tasks}
-    return Estimate(point, lo, hi, min(mx.shape[0], my.shape[0]), tasks, merged)
+    return Estimate(point, lo, hi, [sx, sy])
 
 
 def difference_ci(x: np.ndarray, y: np.ndarray, *, reps: int = BOOT_REPS, confidence: float = CONFIDENCE,
@@ -338,19 +319,19 @@ def claim_compute(run_stats: pd.DataFrame, algos: list[str], table2) -> Finding:
                               CONFIRMED if same else NOT_CONFIRMED,
                               f"measured FP {fp.min():g}–{fp.max():g}, BP {bp.min():g}–{bp.max():g} over {len(g)} run(s)"))
     f.tables["compute"] = pd.DataFrame(rows)
-    timing = rs.rename(columns={"ms_per_update": "value"})[["run_id", "algo", "env", "seed", "value"]] \
-        if "ms_per_update" in rs else pd.DataFrame(columns=["run_id", "algo", "env", "seed", "value"])
+    timing = rs.rename(columns={"ms_per_update": "value"})[["run_id", "algo", "env", "seed", "value"]].dropna(
+        subset=["value"]) if "ms_per_update" in rs else pd.DataFrame(columns=["run_id", "algo", "env", "seed", "value"])
     if "td3" in set(timing["algo"]):
         for a in sorted(set(timing["algo"])):
             m = re.fullmatch(r"(m{1,2})ddpg-(\d+)(?:-(\w+))?", a)
             if not m or (m.group(1) == "mm" and (int(m.group(2)) < 4 or m.group(3) not in ("avg", "min"))):
                 continue
             direction = "<" if m.group(1) == "m" else ">"
-            x, y, tasks, seeds, _ = paired(timing, a, "td3")
-            if not tasks:
+            sx, sy = paired(timing, a, "td3")
+            if not sx.tasks:
                 continue
-            point, lo, hi = difference_ci(x, y, rng=_rng("ms", a))
-            est = Estimate(point, lo, hi, min(x.shape[0], y.shape[0]), tasks, seeds)
+            point, lo, hi = difference_ci(sx.values, sy.values, rng=_rng("ms", a))
+            est = Estimate(point, lo, hi, [sx, sy])
             f.rows.append(_row(f"{a} − td3: ms per update (paper: {'less' if direction == '<' else 'more'})",
                                est, 0.0, direction))
     f.verdict = combine([r.verdict for r in f.rows])
@@ -381,7 +362,7 @@ def claim_others(frame: pd.DataFrame, finals: pd.DataFrame, run_stats: pd.DataFr
                     est = poi_ci(values, a, y, name)
                     if est is not None:
                         stand.append({"algo": a, "against": y, "measure": name, "P": est.point, "lo": est.lo,
-                                      "hi": est.hi, "runs": est.runs, "tasks": len(est.tasks)})
+                                      "hi": est.hi, "runs": est.runs_label, "tasks": len(est.tasks)})
     f.tables["stand"] = pd.DataFrame(stand)
     if not run_stats.empty and "ms_per_update" in run_stats:
         f.tables["cost"] = (run_stats[run_stats["algo"].isin([*scope, "ddpg", "td3", "mmddpg-8-avg"])]

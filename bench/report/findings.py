@@ -90,14 +90,33 @@ def build(store) -> Report:
 
 
 # -- rendering ------------------------------------------------------------------------------------------
-def _seeds(seeds: dict[str, list[int]]) -> str:
-    def span(s: list[int]) -> str:
-        return f"{s[0]}–{s[-1]}" if len(s) > 2 and s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
+def _span(s: list[int]) -> str:
+    return f"{s[0]}–{s[-1]}" if len(s) > 2 and s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
 
-    distinct = {tuple(v) for v in seeds.values()}
-    if len(distinct) == 1:
-        return f"seeds {span(list(next(iter(distinct))))} on {len(seeds)} task(s)"
-    return "; ".join(f"{t}: {span(v)}" for t, v in seeds.items())
+
+def _seeds(e: claims.Estimate) -> str:
+    """The seeds behind an estimate, per side where the sides differ, and the tasks left out with their run
+    counts: ``seeds 0–4 on 4 task(s)``, ``ddpg 0–4 / td3 0–2 on 4 task(s); left out: Ant-v5 (ddpg 3, td3 5 runs)``."""
+    def side(seeds: dict[str, list[int]]) -> tuple[str, bool]:
+        distinct = {tuple(v) for v in seeds.values()}
+        if len(distinct) == 1:
+            return _span(list(next(iter(distinct)))), True
+        return "; ".join(f"{t}: {_span(v)}" for t, v in seeds.items()), False
+
+    parts = [side(s.seeds) for s in e.sides]
+    n = f" on {len(e.tasks)} task(s)"
+    if len({p for p, _ in parts}) == 1:
+        text = f"seeds {parts[0][0]}{n}" if parts[0][1] else parts[0][0]
+    else:
+        text = " / ".join(f"{s.algo} {p}" for s, (p, _) in zip(e.sides, parts)) + (n if all(u for _, u in parts) else "")
+    left = e.sides[0].left_out
+    if left:
+        def counts(t: str) -> str:
+            return (f"{e.sides[0].left_out[t]} runs" if len(e.sides) == 1
+                    else ", ".join(f"{s.algo} {s.left_out[t]}" for s in e.sides) + " runs")
+
+        text += "; left out: " + ", ".join(f"{t} ({counts(t)})" for t in left)
+    return text
 
 
 def _num(x) -> str:
@@ -141,7 +160,7 @@ def _finding_lines(f: Finding, tables: bool = True) -> list[str]:
                 continue
             ci = f"{_num(e.point)} [{_num(e.lo)}, {_num(e.hi)}]" + (" (no CI: 1 run per task)" if e.degenerate else "")
             why = f" ({e.runs} run(s) per task: too few)" if e.runs <= FEW_CI and r.verdict == claims.INCONCLUSIVE else ""
-            rows.append([r.what, ci, f"{r.direction} {r.value:g}", str(e.runs), _seeds(e.seeds), r.verdict + why])
+            rows.append([r.what, ci, f"{r.direction} {r.value:g}", e.runs_label, _seeds(e), r.verdict + why])
         lines += _md(["statement", "estimate [95% CI]", "claim", "runs per task", "seeds", "verdict"], rows)
     for name, table in f.tables.items() if tables else ():
         if len(table):
