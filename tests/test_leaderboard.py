@@ -118,6 +118,40 @@ def test_single_seed_gives_degenerate_interval_and_says_so(loaded):
     assert "(no CI)" in leaderboard.render_markdown(v)
 
 
+def test_cover_picks_the_most_algorithm_task_pairs_by_hand():
+    full, one = {"A", "B", "C", "D"}, {"A", "B"}
+    # 4 algorithms on 4 tasks (16 pairs) beat 6 on 2 (12): the algorithms of one suite are left out
+    ran = {"x": full, "y": full, "z": full, "w": full, "p": one, "q": one}
+    assert aggregate.cover(ran, sorted(full)) == (sorted(full), ["w", "x", "y", "z"])
+    # 2 on 4 (8) lose to 6 on 2 (12): the tasks only some ran are left out instead
+    ran = {"x": full, "y": full, "z": one, "w": one, "p": one, "q": one}
+    assert aggregate.cover(ran, sorted(full)) == (["A", "B"], ["p", "q", "w", "x", "y", "z"])
+    # a tie (2 on 4 = 4 on 2) goes to more tasks
+    ran = {"x": full, "y": full, "z": one, "w": one}
+    assert aggregate.cover(ran, sorted(full)) == (sorted(full), ["x", "y"])
+    # disjoint suites: the larger comparison, never nothing
+    assert aggregate.cover({"x": {"A"}, "y": {"B", "C"}}, ["A", "B", "C"]) == (["B", "C"], ["y"])
+    assert aggregate.cover({}, []) == ([], [])
+
+
+def test_an_algorithm_without_a_task_is_left_out_not_the_task(loaded):
+    """The fixture: ddpg, mddpg-5 and mmddpg-8-avg on Hopper and Walker. Without mddpg-5's Walker runs the
+    aggregates keep both tasks and leave mddpg-5 out (2 × 2 pairs > 3 × 1), and say so; without the
+    other two's Walker runs they keep all three on Hopper and say Walker is left out, and why."""
+    frame, group, _ = loaded
+    walker = frame["env"] == "Walker2DBulletEnv-v0"
+    v = leaderboard.view(_sub(group, frame[~(walker & (frame["algo"] == "mddpg-5"))]), normalise="minmax")
+    assert v.agg.tasks == ["HopperBulletEnv-v0", "Walker2DBulletEnv-v0"] and sorted(v.agg.iqm) == ["ddpg", "mmddpg-8-avg"]
+    assert v.agg.left_out == {"mddpg-5": "no scored runs on Walker2DBulletEnv-v0"}
+    md = leaderboard.render_markdown(v)
+    assert "- mddpg-5 is not aggregated: no scored runs on Walker2DBulletEnv-v0." in md
+    assert "not in the aggregates: mddpg-5" in md
+    v = leaderboard.view(_sub(group, frame[~walker | (frame["algo"] == "mddpg-5")]), normalise="minmax")
+    assert v.agg.tasks == ["HopperBulletEnv-v0"] and sorted(v.agg.iqm) == ["ddpg", "mddpg-5", "mmddpg-8-avg"]
+    assert v.agg.skipped["Walker2DBulletEnv-v0"].startswith("no scored runs of ddpg, mmddpg-8-avg (left out")
+    assert "**Across 1 of 2 tasks**" in leaderboard.render_markdown(v)
+
+
 def test_single_algorithm_has_nothing_to_aggregate(loaded):
     frame, group, _ = loaded
     md = leaderboard.render_markdown(leaderboard.view(_sub(group, frame[frame["algo"] == "ddpg"]), normalise="minmax"))
@@ -148,8 +182,9 @@ def test_regeneration_is_byte_for_byte_except_the_date(db, rendered, tmp_path):
     second = render_fixture(db, tmp_path)  # a fresh directory: nothing to start from but the database
     assert without_date(first) == without_date(second)
     assert (tmp_path / "leaderboard.csv").read_text() == csv
-    assert csv.splitlines()[0] == "table,env,algo,mean,std,seeds,setting"
-    assert "n_failed,HopperBulletEnv-v0,td3,1,,," in csv.splitlines()
+    assert csv.splitlines()[0] == "table,env,algo,mean,std,seeds,setting,tasks"
+    assert "n_failed,HopperBulletEnv-v0,td3,1,,,," in csv.splitlines()
+    assert any(r.startswith("iqm,all,ddpg,") and r.endswith(",HopperBulletEnv-v0;Walker2DBulletEnv-v0") for r in csv.splitlines())
 
 
 def test_missing_database_is_bad_input(tmp_path, capsys):

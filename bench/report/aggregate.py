@@ -41,6 +41,7 @@ class Aggregates:
     sources: dict[str, str] = field(default_factory=dict)  # task -> where ``high`` comes from (reference)
     runs: dict[str, int] = field(default_factory=dict)  # algo -> runs per task used
     cut: dict[str, str] = field(default_factory=dict)  # algo -> which runs the equal-count rule left out
+    left_out: dict[str, str] = field(default_factory=dict)  # algo -> why it is not aggregated (tasks it lacks)
     iqm: dict[str, Interval] = field(default_factory=dict)
     mean: dict[str, Interval] = field(default_factory=dict)
     poi: dict[str, Interval] = field(default_factory=dict)  # algo -> P(algo > baseline); baseline absent
@@ -75,12 +76,34 @@ def _bounds(agg: Aggregates, env: str, means: list[float], random: dict[str, flo
     return None
 
 
+def cover(ran: dict[str, set[str]], tasks: list[str]) -> tuple[list[str], list[str]]:
+    """The tasks to aggregate over and the algorithms compared on them.
+
+    ``ran``: algorithm -> the tasks (of ``tasks``) it has scored runs on. Every algorithm in an aggregate
+    must have runs on every task of it, so a partial campaign forces a choice between tasks and
+    algorithms. Candidates are all of ``tasks`` and each algorithm's own task set; the one chosen
+    compares the most (algorithm, task) cells, ties going to more tasks (then the task names), so a
+    group of algorithms run on one suite only neither drops the other suite for everyone nor is hidden
+    when it is the larger comparison. Returns ``(tasks, algorithms)``, both sorted; ``([], [])`` without
+    tasks."""
+    best_key, best = None, ([], [])
+    for cand in [set(tasks), *ran.values()]:
+        if not cand:
+            continue
+        algos = sorted(a for a, done in ran.items() if cand <= done)
+        key = (len(algos) * len(cand), len(cand), sorted(cand))
+        if best_key is None or key > best_key:
+            best_key, best = key, (sorted(cand), algos)
+    return best
+
+
 def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELINE, reps: int = BOOT_REPS,
                normalise: str = "reference", random: dict[str, float] | None = None) -> Aggregates:
     """IQM, mean and probability of improvement of normalised final returns, with 95% CIs.
 
-    * Tasks: those on which every algorithm has scored runs and both bounds exist (others are listed
-      in ``skipped`` with the reason).
+    * Tasks and algorithms: among the tasks whose bounds exist (others are in ``skipped`` with the
+      reason), :func:`cover` picks the tasks and the algorithms with scored runs on all of them;
+      tasks it leaves out are in ``skipped``, algorithms in ``left_out``, each with why.
     * Per algorithm a score matrix ``[runs, tasks]`` of its runs in seed order. A stratified
       bootstrap needs the same run count on every task, so it is cut to the algorithm's smallest
       count; what that leaves out is recorded in ``cut`` (and printed), never silently.
@@ -92,17 +115,30 @@ def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELI
         raise ValueError(f"normalise must be one of {NORMALISATIONS}, got {normalise!r}")
     finals = {key: stats.final_mean(c, min(last_k, c.shape[1])) for key, (_, c) in curves(frame).items()}
     agg = Aggregates(normalise=normalise)
-    algos = sorted({a for _, a in finals})
-    for env in sorted({e for e, _ in finals}):
-        missing = [a for a in algos if (env, a) not in finals]
-        if missing:
-            agg.skipped[env] = "no scored runs of " + ", ".join(missing)
-            continue
-        why = _bounds(agg, env, [float(finals[(env, a)].mean()) for a in algos], random or {})
+    every = sorted({a for _, a in finals})
+    usable = []
+    for env in sorted({e for e, _ in finals}):  # reference bounds do not depend on the algorithms
+        why = _bounds(agg, env, [], random or {}) if normalise == "reference" else None
         if why:
             agg.skipped[env] = why
-            continue
-        agg.tasks.append(env)
+        else:
+            usable.append(env)
+    tasks, algos = cover({a: {e for e in usable if (e, a) in finals} for a in every}, usable)
+    for env in usable:
+        if env not in tasks:
+            missing = ", ".join(a for a in algos if (env, a) not in finals)
+            agg.skipped[env] = (f"no scored runs of {missing} (left out so that the aggregates compare "
+                                f"{len(algos)} algorithms on {len(tasks)} tasks, the most algorithm × task pairs)")
+    for a in every:
+        if a not in algos:
+            agg.left_out[a] = "no scored runs on " + ", ".join(t for t in tasks if (t, a) not in finals)
+    for env in tasks:
+        why = _bounds(agg, env, [float(finals[(env, a)].mean()) for a in algos], random or {}) \
+            if normalise == "minmax" else None
+        if why:
+            agg.skipped[env] = why
+        else:
+            agg.tasks.append(env)
     if not agg.tasks:
         return agg
     low = np.array([agg.low[t] for t in agg.tasks])

@@ -85,7 +85,9 @@ def _summary(v: View, envs: list[str]) -> list[str]:
         lines.append(text + f"; on final return {final} leads ({t['final'][(env, final)].text()}).")
     if agg.iqm:
         best = max(agg.iqm, key=lambda a: (agg.iqm[a].point, a))
-        text = (f"- **Across tasks** ({agg.normalise} normalisation): highest IQM of normalised final return: "
+        where = "Across tasks" if not agg.skipped else \
+            f"Across {len(agg.tasks)} of {len(agg.tasks) + len(agg.skipped)} tasks"
+        text = (f"- **{where}** ({agg.normalise} normalisation): highest IQM of normalised final return: "
                 f"{best} ({agg.iqm[best].text()})")
         if best in agg.poi:
             p = agg.poi[best]
@@ -100,6 +102,8 @@ def _summary(v: View, envs: list[str]) -> list[str]:
         if few < FEW_RUNS:
             text += (f" (from only {few} run(s) per task: the bootstrap CIs understate the uncertainty, "
                      "see the caveat under the aggregates)")
+        if agg.left_out:
+            text += f"; not in the aggregates: {', '.join(agg.left_out)} (they lack tasks, see Aggregates)"
         lines.append(text + ".")
     return lines
 
@@ -170,8 +174,10 @@ def _aggregate_lines(v: View, finals: str) -> list[str]:
     lines = ["## Aggregates across tasks", ""]
     if agg.skipped:
         lines += [f"- {task} is not aggregated: {why}." for task, why in agg.skipped.items()] + [""]
+    if agg.left_out:
+        lines += [f"- {a} is not aggregated: {why}." for a, why in agg.left_out.items()] + [""]
     if not agg.iqm:
-        return [*lines, "No task can be normalised: nothing to aggregate.", ""]
+        return [*lines, "No task has both normalisation bounds and scored runs: nothing to aggregate.", ""]
     base = agg.baseline or BASELINE
     if agg.normalise == "reference":
         bounds = "; ".join(f"{t}: random {agg.low[t]:.1f}, reference {agg.high[t]:.1f} ({agg.sources[t]})"
@@ -254,13 +260,13 @@ def render_csv(vs: list[View]) -> str:
             for algo, i in sorted(d.items()):
                 for suffix, x in (("", i.point), ("_lo", i.lo), ("_hi", i.hi)):
                     rows.append({"table": name + suffix, "env": "all", "algo": algo, "mean": x,
-                                 "seeds": agg.runs[algo], "setting": label})
+                                 "seeds": agg.runs[algo], "setting": label, "tasks": ";".join(agg.tasks)})
         if v.compute is not None:
             for r in v.compute.sort_values(["env", "algo"]).itertuples():
                 for name in ("flops_per_env_step", "ms_per_env_step"):
                     rows.append({"table": name, "env": r.env, "algo": r.algo, "mean": getattr(r, name),
                                  "setting": label})
-    df = pd.DataFrame(rows, columns=["table", "env", "algo", "mean", "std", "seeds", "setting"])
+    df = pd.DataFrame(rows, columns=["table", "env", "algo", "mean", "std", "seeds", "setting", "tasks"])
     df["seeds"] = df["seeds"].astype("Int64")
     return df.to_csv(index=False, float_format="%.6g")
 
