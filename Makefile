@@ -75,12 +75,13 @@ CAMPAIGN_GRID      = --seeds $(CAMPAIGN_SEEDS) --steps $(CAMPAIGN_STEPS) --eval-
 BENCH             := $(VENV)/bin/bench
 CAMPAIGN_PATHS     = $(CAMPAIGN_OUT) results/README.md
 # The run DB is committed packed (overbench.db.xz, ~9x smaller; bench db pack/unpack); git ignores overbench.db,
-# the working copy every target below reads and resumes. A fresh clone unpacks it first (campaign-db).
+# the working copy every target below reads and resumes. campaign-db brings it up to the packed copy (a fresh
+# clone; a pull of new parts): `bench db unpack` replaces it only when that loses no run, else leaves it or stops.
 CAMPAIGN_DB        = $(CAMPAIGN_OUT)/overbench.db
 
 .PHONY: campaign-db campaign-estimate campaign-pybullet campaign-mujoco campaign-report campaign-paper campaign-paper-estimate
 campaign-db: $(STAMP)
-	@test -f $(CAMPAIGN_DB) || test ! -f $(CAMPAIGN_DB).xz || $(BENCH) db unpack --db sqlite:///$(CAMPAIGN_DB)
+	@test ! -f $(CAMPAIGN_DB).xz || $(BENCH) db unpack --db sqlite:///$(CAMPAIGN_DB)
 
 campaign: campaign-db
 	@$(call campaign_parts,$(CAMPAIGN_SUITES),$(CAMPAIGN_REPORT) || status=1;)

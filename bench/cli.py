@@ -174,7 +174,8 @@ def build_parser() -> Parser:
     db.add_argument("action", choices=["pack", "unpack"])
     db.add_argument("--db", default=None, help="SQLite database URL (default sqlite:///<out>/overbench.db)")
     db.add_argument("--out", default="results", help="folder of the default database (default results/)")
-    db.add_argument("--force", action="store_true", help="unpack: replace a database that is there")
+    db.add_argument("--force", action="store_true",
+                    help="replace the target even if it holds runs the source lacks (default: refuse)")
     return p
 
 
@@ -192,7 +193,7 @@ def require_db(db: str) -> None:
 
         if path and packed_path(path).is_file():
             raise BadInput(f"no database at {db}, but its packed copy is beside it: "
-                           f"`bench db unpack --db {db}` (or `make campaign-db`) first")
+                           f"`bench db unpack --db {db}` first")
         raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")
 
 
@@ -708,12 +709,14 @@ def cmd_db(args, console: Console) -> int:
         raise BadInput(f"bench db {args.action} works on a SQLite file, not {db}")
     try:
         if args.action == "pack":
-            written = archive.pack(path)
+            written = archive.pack(path, force=args.force)
+            console.print(f"written: {written} ({written.stat().st_size / 1e6:.2f} MB)")
         else:
-            written = archive.unpack(path, force=args.force)
+            console.print(archive.unpack(path, force=args.force)[1])
     except archive.ArchiveError as e:
         raise BadInput(str(e)) from None
-    console.print(f"written: {written} ({written.stat().st_size / 1e6:.2f} MB)")
+    except OSError as e:
+        raise BadInput(f"cannot {args.action} {path}: {e.strerror or e}") from None
     return 0
 
 

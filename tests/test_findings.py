@@ -449,9 +449,11 @@ def test_campaign_targets_go_on_after_a_failed_part_and_stop_on_bad_input(tmp_pa
     (tmp_path / "out" / "overbench.db.xz").touch()  # a fresh clone: only the committed, packed copy
     rc, calls = make("campaign-pybullet", [0])
     assert rc == 0 and calls[0][:3] == ["db", "unpack", "--db"] and calls[1][0] == "run"
-    (tmp_path / "out" / "overbench.db").touch()  # a working copy is there: it is never replaced
+    (tmp_path / "out" / "overbench.db").touch()  # a working copy too: bench db unpack decides (tests/test_archive.py)
     rc, calls = make("campaign-pybullet", [0])
-    assert rc == 0 and calls[0][0] == "run"
+    assert rc == 0 and calls[0][:2] == ["db", "unpack"] and calls[1][0] == "run"
+    rc, calls = make("campaign-pybullet", [2])  # the two copies diverged: unpack refuses, nothing runs
+    assert rc == 2 and len(calls) == 1
     rc, calls = make("campaign-pybullet", [0, 2])
     assert rc == 2 and len(calls) == 2
     rc, calls = make("campaign-mujoco", [130])

@@ -7,8 +7,9 @@ The working copy ``overbench.db`` beside it is what ``bench run`` resumes and th
 ignores it.
 
 Both directions write a temporary file in the target's folder and rename it over the target, so an
-interrupted pack or unpack leaves the old file whole; ``unpack`` never replaces a database that is
-there unless asked (it may hold runs the packed copy does not).
+interrupted pack or unpack leaves the old file whole, and neither replaces a file holding runs the
+other lacks unless forced: a working copy with unpacked runs is never overwritten by ``unpack``, a
+newer packed copy (pulled with git) never by ``pack`` of a stale working copy.
 """
 
 from __future__ import annotations
@@ -39,14 +40,74 @@ def _temp_beside(target: Path, suffix: str) -> Path:
     return Path(name)
 
 
-def pack(db_file: str | os.PathLike, dest: str | os.PathLike | None = None, preset: int = 6) -> Path:
+def _publish(tmp: Path, target: Path) -> None:
+    """Rename ``tmp`` over ``target`` with the permissions a new file gets (mkstemp makes it 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, target)
+
+
+def _progress(db: Path) -> dict[str, str]:
+    """run id -> status of every run in the SQLite file ``db`` (none when it has no runs table)."""
+    with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as c:
+        try:
+            return dict(c.execute("SELECT id, status FROM runs"))
+        except sqlite3.OperationalError:  # no runs table yet
+            return {}
+
+
+def _gained(a: dict[str, str], b: dict[str, str]) -> list[str]:
+    """Runs ``a`` has that ``b`` would lose if ``a`` were replaced by it: absent from ``b``, or done in
+    ``a`` but not in ``b``."""
+    return sorted(r for r, status in a.items() if r not in b or (status == "done" and b[r] != "done"))
+
+
+def _decompressed(src: Path, beside: Path) -> Path:
+    """``src`` decompressed into a temporary file beside ``beside``, checked to be a whole database."""
+    tmp = _temp_beside(beside, ".db")
+    try:
+        with lzma.open(src, "rb") as z, open(tmp, "wb") as f:
+            shutil.copyfileobj(z, f, 1 << 20)
+        with closing(sqlite3.connect(f"file:{tmp}?mode=ro", uri=True)) as db:
+            verdict = db.execute("PRAGMA integrity_check").fetchone()[0]
+        if verdict != "ok":
+            raise ArchiveError(f"{src} does not hold a whole SQLite database ({verdict})")
+    except (lzma.LZMAError, EOFError, sqlite3.DatabaseError) as e:
+        tmp.unlink(missing_ok=True)
+        raise ArchiveError(f"cannot unpack {src}: {e}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def _some(ids: list[str]) -> str:
+    return f"{len(ids)} run(s), e.g. {ids[0]}"
+
+
+def pack(db_file: str | os.PathLike, dest: str | os.PathLike | None = None, preset: int = 6,
+         force: bool = False) -> Path:
     """Snapshot the SQLite database ``db_file`` (consistent even while another process writes to it:
     SQLite's online backup), VACUUM the snapshot, and write it xz-compressed to ``dest``
-    (default ``<db_file>.xz``). Returns ``dest``. The database itself is not changed."""
+    (default ``<db_file>.xz``). Returns ``dest``. The database itself is not changed.
+
+    An existing ``dest`` with runs ``db_file`` lacks or has not finished (a newer packed copy, e.g.
+    pulled with git, beside a stale working copy) is not replaced unless ``force``."""
     src = Path(db_file)
     if not src.is_file():
         raise ArchiveError(f"no database file at {src} to pack")
     out = Path(dest) if dest is not None else packed_path(src)
+    if out.is_file() and not force:
+        old = _decompressed(out, out)
+        try:
+            lost = _gained(_progress(old), _progress(src))
+        finally:
+            old.unlink(missing_ok=True)
+        if lost:
+            raise ArchiveError(f"{out} holds {_some(lost)}, that {src} lacks or has not finished (a newer packed "
+                               f"copy?): `bench db unpack` takes it if the database has nothing it lacks; "
+                               "--force replaces it")
     snapshot = _temp_beside(out, ".db")
     packed = _temp_beside(out, SUFFIX)
     try:
@@ -56,7 +117,7 @@ def pack(db_file: str | os.PathLike, dest: str | os.PathLike | None = None, pres
             copy.execute("VACUUM")
         with open(snapshot, "rb") as f, lzma.open(packed, "wb", preset=preset) as z:
             shutil.copyfileobj(f, z, 1 << 20)
-        os.replace(packed, out)
+        _publish(packed, out)
     except sqlite3.DatabaseError as e:
         raise ArchiveError(f"cannot pack {src}: {e}") from None
     finally:
@@ -65,31 +126,35 @@ def pack(db_file: str | os.PathLike, dest: str | os.PathLike | None = None, pres
     return out
 
 
-def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None, force: bool = False) -> Path:
-    """Write the database packed in ``source`` (default ``<db_file>.xz``) to ``db_file``, after
-    checking it is a whole SQLite database. Refuses to replace an existing ``db_file`` unless
-    ``force``. Returns ``db_file``."""
+def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None,
+           force: bool = False) -> tuple[Path, str]:
+    """Bring the database ``db_file`` up to the copy packed in ``source`` (default ``<db_file>.xz``),
+    checked to be a whole SQLite database. Returns ``(db_file, what was done)``.
+
+    Without ``force`` an existing ``db_file`` is replaced only when that loses nothing: when the packed
+    copy has every run it has, each at least as far (done stays done). It is left as it is when the
+    packed copy has nothing it lacks (up to date, or ahead: its runs are not packed yet), and the two
+    having each gained runs the other lacks is an error. ``force`` replaces it in any case. Never
+    replace the database of a grid that is running."""
     dst = Path(db_file)
     src = Path(source) if source is not None else packed_path(dst)
     if not src.is_file():
         raise ArchiveError(f"no packed database at {src} to unpack")
-    if dst.exists() and not force:
-        raise ArchiveError(f"{dst} exists and may hold runs that {src.name} does not; "
-                           "pass --force to replace it with the packed copy")
     dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_beside(dst, ".db")
+    tmp = _decompressed(src, dst)
     try:
-        with lzma.open(src, "rb") as z, open(tmp, "wb") as f:
-            shutil.copyfileobj(z, f, 1 << 20)
-        with closing(sqlite3.connect(f"file:{tmp}?mode=ro", uri=True)) as db:
-            verdict = db.execute("PRAGMA integrity_check").fetchone()[0]
-        if verdict != "ok":
-            raise ArchiveError(f"{src} does not hold a whole SQLite database ({verdict})")
+        if dst.exists() and not force:
+            theirs, mine = _progress(tmp), _progress(dst)
+            new, lost = _gained(theirs, mine), _gained(mine, theirs)
+            if lost and new:
+                raise ArchiveError(f"{dst} and {src.name} have each gained runs the other lacks ({dst.name}: "
+                                   f"{_some(lost)}; {src.name}: {_some(new)}); --force takes the packed copy")
+            if not new:
+                return dst, f"{dst} is up to date with {src.name}" + (
+                    f" and ahead by {_some(lost)}" if lost else "") + ": left as it is"
         for side in ("-wal", "-shm"):  # a stale log of the replaced database must not be replayed onto it
             Path(f"{dst}{side}").unlink(missing_ok=True)
-        os.replace(tmp, dst)
-    except (lzma.LZMAError, EOFError, sqlite3.DatabaseError) as e:
-        raise ArchiveError(f"cannot unpack {src}: {e}") from None
+        _publish(tmp, dst)
     finally:
         tmp.unlink(missing_ok=True)
-    return dst
+    return dst, f"written: {dst} ({dst.stat().st_size / 1e6:.2f} MB)"
