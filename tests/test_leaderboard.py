@@ -118,26 +118,37 @@ def test_single_seed_gives_degenerate_interval_and_says_so(loaded):
     assert "(no CI)" in leaderboard.render_markdown(v)
 
 
-def test_cover_picks_the_most_algorithm_task_pairs_by_hand():
-    full, one = {"A", "B", "C", "D"}, {"A", "B"}
-    # 4 algorithms on 4 tasks (16 pairs) beat 6 on 2 (12): the algorithms of one suite are left out
-    ran = {"x": full, "y": full, "z": full, "w": full, "p": one, "q": one}
-    assert aggregate.cover(ran, sorted(full)) == (sorted(full), ["w", "x", "y", "z"])
-    # 2 on 4 (8) lose to 6 on 2 (12): the tasks only some ran are left out instead
-    ran = {"x": full, "y": full, "z": one, "w": one, "p": one, "q": one}
-    assert aggregate.cover(ran, sorted(full)) == (["A", "B"], ["p", "q", "w", "x", "y", "z"])
-    # a tie (2 on 4 = 4 on 2) goes to more tasks
-    ran = {"x": full, "y": full, "z": one, "w": one}
-    assert aggregate.cover(ran, sorted(full)) == (sorted(full), ["x", "y"])
-    # disjoint suites: the larger comparison, never nothing
-    assert aggregate.cover({"x": {"A"}, "y": {"B", "C"}}, ["A", "B", "C"]) == (["B", "C"], ["y"])
+def test_cover_picks_the_most_runs_by_hand():
+    full, one = "ABCD", "AB"
+
+    def c(tasks, n=5):
+        return dict.fromkeys(tasks, n)
+
+    # 4 algorithms × 4 tasks × 5 runs (80) beat 6 × 2 × 5 (60): the algorithms of one suite are left out
+    counts = {"x": c(full), "y": c(full), "z": c(full), "w": c(full), "p": c(one), "q": c(one)}
+    assert aggregate.cover(counts, list(full)) == (list(full), ["w", "x", "y", "z"])
+    # 2 × 4 × 5 (40) lose to 6 × 2 × 5 (60): the tasks only some ran are left out instead
+    counts = {"x": c(full), "y": c(full), "z": c(one), "w": c(one), "p": c(one), "q": c(one)}
+    assert aggregate.cover(counts, list(full)) == (list(one), ["p", "q", "w", "x", "y", "z"])
+    # a tie in runs (2 × 4 = 4 × 2) goes to more tasks ...
+    counts = {"x": c(full), "y": c(full), "z": c(one), "w": c(one)}
+    assert aggregate.cover(counts, list(full)) == (list(full), ["x", "y"])
+    # ... and one run of p and q on C does not pull 4 tasks in at 1 run each: counts above 3 come first
+    counts = {"x": c(full), "y": c(full), "p": {**c(one), "C": 1}, "q": {**c(one), "C": 1}}
+    assert aggregate.cover(counts, list(full)) == (list(full), ["x", "y"])
+    counts = {"x": c(full), "y": c(full), "p": {**c(one), "C": 1}, "q": c(one), "r": c(one), "s": c(one)}
+    assert aggregate.cover(counts, list(full)) == (list(one), ["p", "q", "r", "s", "x", "y"])
+    # equal runs: the candidate that keeps the baseline
+    counts = {"ddpg": c("AB"), "y": c("CD")}
+    assert aggregate.cover(counts, list(full), baseline="ddpg") == (["A", "B"], ["ddpg"])
+    assert aggregate.cover(counts, list(full)) == (["A", "B"], ["ddpg"])  # else the first task names
     assert aggregate.cover({}, []) == ([], [])
 
 
 def test_an_algorithm_without_a_task_is_left_out_not_the_task(loaded):
-    """The fixture: ddpg, mddpg-5 and mmddpg-8-avg on Hopper and Walker. Without mddpg-5's Walker runs the
-    aggregates keep both tasks and leave mddpg-5 out (2 × 2 pairs > 3 × 1), and say so; without the
-    other two's Walker runs they keep all three on Hopper and say Walker is left out, and why."""
+    """The fixture: ddpg, mddpg-5 and mmddpg-8-avg on Hopper and Walker, 2 runs each. Without mddpg-5's Walker
+    runs the aggregates keep both tasks and leave mddpg-5 out (2 × 2 × 2 runs > 3 × 1 × 2), and say so; without
+    the other two's Walker runs they keep all three on Hopper and say Walker is left out, and why."""
     frame, group, _ = loaded
     walker = frame["env"] == "Walker2DBulletEnv-v0"
     v = leaderboard.view(_sub(group, frame[~(walker & (frame["algo"] == "mddpg-5"))]), normalise="minmax")
@@ -150,6 +161,28 @@ def test_an_algorithm_without_a_task_is_left_out_not_the_task(loaded):
     assert v.agg.tasks == ["HopperBulletEnv-v0"] and sorted(v.agg.iqm) == ["ddpg", "mddpg-5", "mmddpg-8-avg"]
     assert v.agg.skipped["Walker2DBulletEnv-v0"].startswith("no scored runs of ddpg, mmddpg-8-avg (left out")
     assert "**Across 1 of 2 tasks**" in leaderboard.render_markdown(v)
+
+
+def test_a_suite_with_algorithms_the_aggregates_leave_out_gets_its_own(loaded):
+    """Walker renamed to a MuJoCo task, mddpg-5's runs there dropped: the across-task aggregates keep
+    ddpg and mmddpg-8-avg on both tasks; the PyBullet suite's own aggregates (Hopper alone) compare all
+    three, in the summary, the Aggregates section and the CSV; the MuJoCo suite adds no algorithm: none."""
+    frame, group, _ = loaded
+    f = frame.replace({"env": {"Walker2DBulletEnv-v0": "Walker2d-v5"}})
+    f = f[~((f["env"] == "Walker2d-v5") & (f["algo"] == "mddpg-5"))]
+    v = leaderboard.view(_sub(group, f), normalise="minmax")
+    assert sorted(v.agg.iqm) == ["ddpg", "mmddpg-8-avg"] and list(v.agg.left_out) == ["mddpg-5"]
+    assert [(name, sub.tasks, sorted(sub.iqm)) for name, sub in v.by_suite] == [
+        ("pybullet", ["HopperBulletEnv-v0"], ["ddpg", "mddpg-5", "mmddpg-8-avg"])]
+    md = leaderboard.render_markdown(v)
+    assert "**pybullet only (1 tasks, 3 algorithms)**" in md and "### pybullet only" in md
+    csv = leaderboard.render_csv([v]).splitlines()
+    assert any(r.startswith("iqm,suite:pybullet,mddpg-5,") and r.endswith(",HopperBulletEnv-v0") for r in csv)
+    assert not any(r.startswith("iqm,all,mddpg-5,") for r in csv)
+    assert leaderboard.view(_sub(group, frame), normalise="minmax").by_suite == []  # a complete grid: none
+    from bench.report import plots
+
+    assert "not shown (they lack tasks): mddpg-5" in plots._subtitle(v.agg, v.agg.iqm)  # the figure says so too
 
 
 def test_single_algorithm_has_nothing_to_aggregate(loaded):

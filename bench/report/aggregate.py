@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from bench.report import stats
-from bench.report.model import BASELINE, BOOT_REPS, BOOT_SEED, CONFIDENCE, LAST_K, Interval, curves
+from bench.report.model import BASELINE, BOOT_REPS, BOOT_SEED, CONFIDENCE, FEW_CI, LAST_K, Interval, curves
 from bench.report.references import published
 
 NORMALISATIONS = ("reference", "minmax")
@@ -76,25 +76,27 @@ def _bounds(agg: Aggregates, env: str, means: list[float], random: dict[str, flo
     return None
 
 
-def cover(ran: dict[str, set[str]], tasks: list[str]) -> tuple[list[str], list[str]]:
+def cover(counts: dict[str, dict[str, int]], tasks: list[str], baseline: str | None = None) -> tuple[list[str],
+                                                                                                    list[str]]:
     """The tasks to aggregate over and the algorithms compared on them.
 
-    ``ran``: algorithm -> the tasks (of ``tasks``) it has scored runs on. Every algorithm in an aggregate
+    ``counts``: algorithm -> task (of ``tasks``) -> its scored runs there. Every algorithm in an aggregate
     must have runs on every task of it, so a partial campaign forces a choice between tasks and
-    algorithms. Candidates are all of ``tasks`` and each algorithm's own task set; the one chosen
-    compares the most (algorithm, task) cells, ties going to more tasks (then the task names), so a
-    group of algorithms run on one suite only neither drops the other suite for everyone nor is hidden
-    when it is the larger comparison. Returns ``(tasks, algorithms)``, both sorted; ``([], [])`` without
-    tasks."""
-    best_key, best = None, ([], [])
-    for cand in [set(tasks), *ran.values()]:
-        if not cand:
+    algorithms. Candidates are all of ``tasks`` and each algorithm's own task set; each is scored with
+    its algorithms cut to their smallest count on it (as :func:`aggregates` cuts them), by the rule of
+    :mod:`bench.report.selection`: counts above ``FEW_CI`` first (fewer can only be "not resolved"),
+    then the most runs used, then more tasks, then keeping ``baseline``, then the alphabetically first
+    task set. Returns ``(tasks, algorithms)``, both sorted; ``([], [])`` without tasks."""
+    best = None
+    for cand in [set(tasks), *(set(c) for c in counts.values())]:
+        algos = sorted(a for a, c in counts.items() if cand and cand <= set(c))
+        if not algos:
             continue
-        algos = sorted(a for a, done in ran.items() if cand <= done)
-        key = (len(algos) * len(cand), len(cand), sorted(cand))
-        if best_key is None or key > best_key:
-            best_key, best = key, (sorted(cand), algos)
-    return best
+        ns = [min(counts[a][t] for t in cand) for a in algos]
+        key = (-(min(ns) > FEW_CI), -len(cand) * sum(ns), -len(cand), -(baseline in algos), sorted(cand))
+        if best is None or key < best[0]:
+            best = (key, sorted(cand), algos)
+    return (best[1], best[2]) if best else ([], [])
 
 
 def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELINE, reps: int = BOOT_REPS,
@@ -123,12 +125,13 @@ def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELI
             agg.skipped[env] = why
         else:
             usable.append(env)
-    tasks, algos = cover({a: {e for e in usable if (e, a) in finals} for a in every}, usable)
+    tasks, algos = cover({a: {e: len(finals[(e, a)]) for e in usable if (e, a) in finals} for a in every}, usable,
+                         baseline)
     for env in usable:
         if env not in tasks:
             missing = ", ".join(a for a in algos if (env, a) not in finals)
             agg.skipped[env] = (f"no scored runs of {missing} (left out so that the aggregates compare "
-                                f"{len(algos)} algorithms on {len(tasks)} tasks, the most algorithm × task pairs)")
+                                f"{len(algos)} algorithms on {len(tasks)} tasks: the most runs, `cover`)")
     for a in every:
         if a not in algos:
             agg.left_out[a] = "no scored runs on " + ", ".join(t for t in tasks if (t, a) not in finals)

@@ -45,13 +45,34 @@ class View:
     reps: int = BOOT_REPS
     compute: pd.DataFrame | None = None
     figures: list[tuple[str, str]] = field(default_factory=list)
+    by_suite: list[tuple[str, Aggregates]] = field(default_factory=list)
+    """(suite, its aggregates) for each suite whose own aggregates compare an algorithm ``agg`` leaves out."""
+
+
+def suite_aggregates(frame: pd.DataFrame, agg: Aggregates, **kwargs) -> list[tuple[str, Aggregates]]:
+    """When the across-task aggregates leave algorithms out (a partial grid), the aggregates of each suite
+    (its tasks in ``frame``) that compare one of them, so no algorithm's aggregate is hidden by another
+    suite's missing runs."""
+    if not agg.left_out:
+        return []
+    import suites
+
+    out = []
+    for name, suite in suites.SUITES.items():
+        envs = set(suite.env_ids) & set(frame["env"])
+        if envs and envs != set(agg.tasks) | set(agg.skipped):
+            sub = aggregates(frame[frame["env"].isin(envs)], **kwargs)
+            if set(sub.iqm) & set(agg.left_out):
+                out.append((name, sub))
+    return out
 
 
 def view(group: Group, last_k: int = LAST_K, reps: int = BOOT_REPS, normalise: str = "reference",
          compute: pd.DataFrame | None = None, figures: list[tuple[str, str]] | None = None) -> View:
     t = tables(group.frame, last_k, group.diverged_ids)
-    agg = aggregates(group.frame, last_k, reps=reps, normalise=normalise, random=group.random)
-    return View(group, t, agg, last_k, reps, compute, figures or [])
+    kwargs = {"last_k": last_k, "reps": reps, "normalise": normalise, "random": group.random}
+    agg = aggregates(group.frame, **kwargs)
+    return View(group, t, agg, last_k, reps, compute, figures or [], suite_aggregates(group.frame, agg, **kwargs))
 
 
 def _grid(cells: dict[tuple[str, str], Cell], envs: list[str], algos: list[str]) -> list[list[str]]:
@@ -84,28 +105,36 @@ def _summary(v: View, envs: list[str]) -> list[str]:
         final = max(((c.mean, a) for (e, a), c in t["final"].items() if e == env))[1]
         lines.append(text + f"; on final return {final} leads ({t['final'][(env, final)].text()}).")
     if agg.iqm:
-        best = max(agg.iqm, key=lambda a: (agg.iqm[a].point, a))
         where = "Across tasks" if not agg.skipped else \
             f"Across {len(agg.tasks)} of {len(agg.tasks) + len(agg.skipped)} tasks"
-        text = (f"- **{where}** ({agg.normalise} normalisation): highest IQM of normalised final return: "
-                f"{best} ({agg.iqm[best].text()})")
-        if best in agg.poi:
-            p = agg.poi[best]
-            if p.degenerate or p.runs <= FEW_CI:
-                verdict = "; too few runs per task to call a difference"
-            elif p.lo > 0.5 or p.hi < 0.5:
-                verdict = "; the CI excludes 0.5"
-            else:
-                verdict = "; the CI includes 0.5, so the lead is not resolved at this budget"
-            text += f"; P({best} > {agg.baseline}) = {p.text()}{verdict}"
-        few = min(agg.runs.values())
-        if few < FEW_RUNS:
-            text += (f" (from only {few} run(s) per task: the bootstrap CIs understate the uncertainty, "
-                     "see the caveat under the aggregates)")
+        text = _agg_summary(agg, where)
         if agg.left_out:
             text += f"; not in the aggregates: {', '.join(agg.left_out)} (they lack tasks, see Aggregates)"
         lines.append(text + ".")
+    for suite, sub in v.by_suite:
+        lines.append(_agg_summary(sub, f"{suite} only ({len(sub.tasks)} tasks, {len(sub.iqm)} algorithms)") + ".")
     return lines
+
+
+def _agg_summary(agg: Aggregates, where: str) -> str:
+    """The summary's sentence on one set of aggregates (``agg.iqm`` non-empty)."""
+    best = max(agg.iqm, key=lambda a: (agg.iqm[a].point, a))
+    text = (f"- **{where}** ({agg.normalise} normalisation): highest IQM of normalised final return: "
+            f"{best} ({agg.iqm[best].text()})")
+    if best in agg.poi:
+        p = agg.poi[best]
+        if p.degenerate or p.runs <= FEW_CI:
+            verdict = "; too few runs per task to call a difference"
+        elif p.lo > 0.5 or p.hi < 0.5:
+            verdict = "; the CI excludes 0.5"
+        else:
+            verdict = "; the CI includes 0.5, so the lead is not resolved at this budget"
+        text += f"; P({best} > {agg.baseline}) = {p.text()}{verdict}"
+    few = min(agg.runs.values())
+    if few < FEW_RUNS:
+        text += (f" (from only {few} run(s) per task: the bootstrap CIs understate the uncertainty, "
+                 "see the caveat under the aggregates)")
+    return text
 
 
 def _runs_lines(g: Group, envs: list[str], algos: list[str]) -> list[str]:
@@ -170,8 +199,15 @@ def render_markdown(v: View, title: str = "overbench leaderboard") -> str:
 
 
 def _aggregate_lines(v: View, finals: str) -> list[str]:
-    agg = v.agg
-    lines = ["## Aggregates across tasks", ""]
+    lines = ["## Aggregates across tasks", "", *_agg_block(v.agg, finals, v.reps)]
+    for suite, sub in v.by_suite:
+        lines += [f"### {suite} only", "", (f"The aggregates of the {suite} suite's tasks alone, so the algorithms "
+                  "left out above for lacking other tasks are compared here."), "", *_agg_block(sub, finals, v.reps)]
+    return lines
+
+
+def _agg_block(agg: Aggregates, finals: str, reps: int) -> list[str]:
+    lines = []
     if agg.skipped:
         lines += [f"- {task} is not aggregated: {why}." for task, why in agg.skipped.items()] + [""]
     if agg.left_out:
@@ -185,7 +221,7 @@ def _aggregate_lines(v: View, finals: str) -> list[str]:
     else:
         bounds = "; ".join(f"{t}: low {agg.low[t]:.1f}, high {agg.high[t]:.1f}" for t in agg.tasks)
     lines += [CAPTIONS[f"agg_{agg.normalise}"].format(last_k=finals) + " " +
-              CAPTIONS["agg_stats"].format(baseline=base, reps=f"{v.reps:,}"), "",
+              CAPTIONS["agg_stats"].format(baseline=base, reps=f"{reps:,}"), "",
               f"Aggregated over {len(agg.tasks)} task(s), normalisation bounds: {bounds}.", ""]
     best_iqm = max(i.point for i in agg.iqm.values())
     best_mean = max(i.point for i in agg.mean.values())
@@ -204,7 +240,8 @@ def _aggregate_lines(v: View, finals: str) -> list[str]:
                    "few the intervals are narrower than the real uncertainty: treat them as lower bounds, and "
                    f"prefer ≥ {FEW_RUNS} seeds before calling a winner."), ""]
     if agg.baseline is None:
-        lines += [f"No scored {BASELINE} runs on the aggregated tasks: no probability of improvement.", ""]
+        why = f" ({agg.left_out[BASELINE]})" if BASELINE in agg.left_out else ""
+        lines += [f"No {BASELINE} in the aggregates{why}: no probability of improvement.", ""]
     return lines
 
 
@@ -237,11 +274,13 @@ def render_document(vs: list[View]) -> str:
 
 
 def render_csv(vs: list[View]) -> str:
-    """Long format ``table,env,algo,mean,std,seeds,setting``: one row per quantity.
+    """Long format ``table,env,algo,mean,std,seeds,setting,tasks``: one row per quantity.
 
     ``table`` names the quantity: ``max``/``final``/``auc`` (mean ± std over seeds); ``n_done``/``n_diverged``/
     ``n_failed``/``n_unfinished`` (run counts in ``mean``); ``iqm``/``mean_norm``/``poi_vs_ddpg`` with
-    ``env = all`` (point estimate, ``seeds`` = runs per task) and their CI bounds as ``<name>_lo``/``<name>_hi``;
+    ``env = all`` (point estimate, ``seeds`` = runs per task used, ``tasks`` = the aggregated tasks, ``;``-joined)
+    and their CI bounds as ``<name>_lo``/``<name>_hi``, and the same with ``env = suite:<name>`` for the per-suite
+    aggregates of a partial grid (:func:`suite_aggregates`);
     ``flops_per_env_step``/``ms_per_env_step`` where compute stats exist. ``setting`` is the group label
     ('' when the database holds one setting).
     """
@@ -255,12 +294,12 @@ def render_csv(vs: list[View]) -> str:
         for (env, algo), counts in sorted(v.group.counts.items()):
             for k in COUNT_KEYS:
                 rows.append({"table": f"n_{k}", "env": env, "algo": algo, "mean": counts[k], "setting": label})
-        agg = v.agg
-        for name, d in (("iqm", agg.iqm), ("mean_norm", agg.mean), (f"poi_vs_{BASELINE}", agg.poi)):
-            for algo, i in sorted(d.items()):
-                for suffix, x in (("", i.point), ("_lo", i.lo), ("_hi", i.hi)):
-                    rows.append({"table": name + suffix, "env": "all", "algo": algo, "mean": x,
-                                 "seeds": agg.runs[algo], "setting": label, "tasks": ";".join(agg.tasks)})
+        for where, agg in [("all", v.agg), *((f"suite:{name}", sub) for name, sub in v.by_suite)]:
+            for name, d in (("iqm", agg.iqm), ("mean_norm", agg.mean), (f"poi_vs_{BASELINE}", agg.poi)):
+                for algo, i in sorted(d.items()):
+                    for suffix, x in (("", i.point), ("_lo", i.lo), ("_hi", i.hi)):
+                        rows.append({"table": name + suffix, "env": where, "algo": algo, "mean": x,
+                                     "seeds": agg.runs[algo], "setting": label, "tasks": ";".join(agg.tasks)})
         if v.compute is not None:
             for r in v.compute.sort_values(["env", "algo"]).itertuples():
                 for name in ("flops_per_env_step", "ms_per_env_step"):

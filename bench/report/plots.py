@@ -155,11 +155,15 @@ def _interval_panel(ax, intervals: dict[str, model.Interval], algos: list[str]) 
 def _subtitle(agg: Aggregates, intervals: dict[str, model.Interval]) -> str:
     tasks = f"{len(agg.tasks)} task{'s' if len(agg.tasks) != 1 else ''}"
     tasks += f" ({', '.join(agg.tasks)})" if len(agg.tasks) <= 4 else ""
-    degenerate = any(i.degenerate for i in intervals.values())
+    tasks += f" of {len(agg.tasks) + len(agg.skipped)}" if agg.skipped else ""
+    tasks += f"; not shown (they lack tasks): {', '.join(agg.left_out)}" if agg.left_out else ""
+    points = sorted(a for a, i in intervals.items() if i.degenerate)
     few = min(agg.runs.values())
     caveat = f" (only {few} runs per task: they understate the uncertainty)" if few < model.FEW_RUNS else ""
-    return f"over {tasks}\n" + ("1 seed per task: no CI, point only" if degenerate
-                                 else "95% stratified bootstrap CIs" + caveat)
+    if points and len(points) == len(intervals):
+        return f"over {tasks}\n1 seed per task: no CI, point only"
+    return f"over {tasks}\n95% stratified bootstrap CIs" + caveat + (
+        f"; {', '.join(points)}: 1 seed per task, point only" if points else "")
 
 
 def aggregate_iqm(agg: Aggregates):
