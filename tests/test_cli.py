@@ -143,7 +143,7 @@ def test_run_grid_then_rerun_skips_finished(tmp_path):
     md, csv = (out / "leaderboard.md").read_text(), (out / "leaderboard.csv").read_text()
     for text in (md, csv):
         assert "ddpg" in text and "td3" in text and "Pendulum-v1" in text
-    assert csv.splitlines()[0] == "table,env,algo,mean,std,seeds,setting"
+    assert csv.splitlines()[0] == "table,env,algo,mean,std,seeds,setting,tasks"
 
     rows_before = metric_rows(store)
     again = bench(tmp_path, *cmd)
