@@ -57,10 +57,10 @@ def suite_aggregates(frame: pd.DataFrame, agg: Aggregates, **kwargs) -> list[tup
         return []
     import suites
 
-    out = []
+    present, out = set(frame["env"]), []
     for name, suite in suites.SUITES.items():
-        envs = set(suite.env_ids) & set(frame["env"])
-        if envs and envs != set(agg.tasks) | set(agg.skipped):
+        envs = set(suite.env_ids) & present
+        if envs and envs != present:  # a suite that is the whole frame has the across-task aggregates
             sub = aggregates(frame[frame["env"].isin(envs)], **kwargs)
             if set(sub.iqm) & set(agg.left_out):
                 out.append((name, sub))
