@@ -19,6 +19,7 @@ import sqlalchemy as sa
 
 from algorithms import registry
 from algorithms.config import apply_overrides
+from bench.run import leases
 from bench.run.executors import LocalExecutor
 from bench.run.grid import make_grid
 from bench.run.storage import Store, metrics_table
@@ -78,30 +79,48 @@ def wait_for(predicate, timeout: float, proc: subprocess.Popen | None = None, wh
 
 
 def kill_group(proc: subprocess.Popen) -> None:
-    """SIGKILL ``bench`` and its workers (one process group), unless it has already exited."""
+    """SIGKILL ``bench`` and its workers (one process group), unless it has already exited; return once its
+    processes are gone (a killed worker's pid still exists for a moment, and while it does its claim on the
+    run looks live: a re-run would skip the run as held)."""
+    tree = descendants(proc.pid)
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     for pipe in (proc.stdout, proc.stderr):
         if pipe is not None and not pipe.closed:
             pipe.close()
+    wait_for(lambda: not any(pid in _processes() and not leases._zombie(pid) for pid in tree), 30,
+             what="bench's processes exit")
 
 
-def worker_pids(parent: int) -> list[int]:
-    """Spawned multiprocessing workers (not the resource tracker) whose parent is ``parent``."""
-    pids = []
+def _processes() -> dict[int, tuple[int, str]]:
+    """``{pid: (ppid, comm)}`` of every process visible in /proc."""
+    table = {}
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
-            stat = (entry / "stat").read_text()
-            cmdline = (entry / "cmdline").read_bytes().decode(errors="replace")
-        except OSError:
+            comm, rest = (entry / "stat").read_text().split(" (", 1)[1].rsplit(")", 1)
+        except (OSError, IndexError, ValueError):
             continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == parent and "spawn_main" in cmdline:
-            pids.append(int(entry.name))
-    return pids
+        table[int(entry.name)] = (int(rest.split()[1]), comm)
+    return table
+
+
+def descendants(parent: int) -> list[int]:
+    """Every process below ``parent`` (children, grandchildren: a forkserver's run processes)."""
+    table, found, frontier = _processes(), [], [parent]
+    while frontier:
+        kids = [pid for pid, (ppid, _) in table.items() if ppid in frontier]
+        found += kids
+        frontier = kids
+    return found
+
+
+def worker_pids(parent: int) -> list[int]:
+    """The run processes (named ``overbench-run``, :data:`bench.run.executors.PROCESS_NAME`) below ``parent``."""
+    table = _processes()
+    return [pid for pid in descendants(parent) if pid in table and table[pid][1] == "overbench-run"]
 
 
 # ------------------------------------------------------------------------------------------------ bench list

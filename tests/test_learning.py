@@ -3,7 +3,7 @@
 Each must reach a mean evaluation return ≥ −400 within 15,000 environment steps. A run stops
 at the first evaluation that reaches the threshold, so a passing test costs less than the cap.
 The overrides shorten only the warm-up (start_steps/update_after) and evaluation; the learners
-keep their DESIGN §2 defaults (300-300 networks, lr, γ, τ, batch 100, 1 update per step; REDQ: see EXTRA).
+keep their DESIGN §2 defaults (300-300 networks, lr, γ, τ, batch 100, 1 update per step; REDQ, TQC: see EXTRA).
 """
 
 import time
@@ -25,7 +25,10 @@ no later than with evaluations every 2500) and no overestimation instruments: on
 
 # REDQ at its G = 20 would make ~20× SAC's updates (minutes here); the learning test runs it at G = 5 with
 # one actor step per env step as in the preset (policy_delay = G), N = 10, M = 2 unchanged.
-EXTRA = {"redq": ["updates_per_step=5", "policy_delay=5"]}
+# TQC with sb3-contrib's default of 2 critics (25 quantiles each, the top 2 per critic dropped, as the preset):
+# it reached the threshold at the same evaluation (step 4,000) as with the preset's 5, in 129 s instead of 279 s
+# (one run each, side by side, 2-core VM beside the campaign; 2026-12-17). The 5-critic preset is in the smoke tests.
+EXTRA = {"redq": ["updates_per_step=5", "policy_delay=5"], "tqc": ["critics=2"]}
 
 
 @pytest.mark.parametrize("algo", ["td3", "sac", "mmddpg-3-avg", "redq", "tqc"])

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import random
 import signal
+import subprocess
 import time
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -102,6 +103,18 @@ def test_a_dead_process_of_this_host_frees_its_claim_at_once(store):
     assert leases.claim(store, spec.run_id, leases.new_owner())
 
 
+def test_an_exited_but_unreaped_process_counts_as_dead():
+    """A zombie's pid still answers ``kill(pid, 0)``; under an init that never reaps (some containers' PID 1)
+    a SIGKILLed worker would hold its claim until the lease ran out."""
+    child = subprocess.Popen(["true"])  # not waited for: a zombie once it exits
+    try:
+        wait_for(lambda: leases._zombie(child.pid), 10, what="the child to exit")
+        assert leases.dead_here(f"{leases.host_id()}:{child.pid}:deadbeef")
+        assert not leases.dead_here(f"{leases.host_id()}:{os.getpid()}:deadbeef")
+    finally:
+        child.wait()
+
+
 def test_a_holder_that_lost_its_claim_stops_before_writing(store):
     spec = _spec(store)
     me = leases.new_owner()
@@ -141,6 +154,9 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
     try:
         wait_for(lambda: len(worker_pids(proc.pid)) == 2, 120, proc, "two workers")
         workers = worker_pids(proc.pid)
+        # forked from one forkserver (bench's child), not children of bench: the chain below must still hold
+        (server,) = {_parent(pid) for pid in workers}
+        assert server != proc.pid and _parent(server) == proc.pid
         os.kill(proc.pid, signal.SIGKILL)  # the parent only, not its process group
         proc.wait(timeout=30)
 
@@ -149,6 +165,10 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
         wait_for(gone, 30, what="the workers exit")
     finally:
         kill_group(proc)
+
+
+def _parent(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
 
 
 def _state(pid: int) -> str:

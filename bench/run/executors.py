@@ -4,9 +4,13 @@
 interface; the harness (``bench run``, ``bench tune``) does not care whether runs go to local processes or
 to a Ray cluster (:class:`bench.run.ray_executor.RayExecutor`, ``--executor ray``).
 
-:class:`LocalExecutor` starts one fresh *spawned* process per run, at most ``workers`` at a
-time (each with ``torch.set_num_threads(1)``). A process per run isolates hard crashes: a run
-whose process dies (segfault, SIGKILL, out of memory) is marked ``failed`` and the others go on.
+:class:`LocalExecutor` starts one fresh process per run, at most ``workers`` at a time (each with
+``torch.set_num_threads(1)``). A process per run isolates hard crashes: a run whose process dies (segfault,
+SIGKILL, out of memory) is marked ``failed`` and the others go on. The processes are forked from a
+*forkserver* that imported torch and the training code once (:data:`PRELOAD`), so a run does not pay the
+≈ 4 CPU-seconds of imports a spawned interpreter does (tests and tuning studies make hundreds of short runs);
+where the platform has no forkserver, they are spawned. Every run process is named ``overbench-run``
+(``/proc/<pid>/comm``, what ``ps``/``top`` show).
 """
 
 from __future__ import annotations
@@ -28,29 +32,48 @@ class Executor(Protocol):
             on_event: Callable[[Event], None], stop: Callable[[], bool] | None = None) -> dict[str, str]: ...
 
 
+PRELOAD = ("torch", "algorithms.trainer", "bench.measure.compute", "bench.measure.instruments",
+           "bench.run.leases", "bench.run.storage")
+"""Modules the forkserver imports before it forks a run's process (what :func:`bench.run.worker.execute` imports)."""
+
+PROCESS_NAME = b"overbench-run"
+
+
 def _die_with_parent(parent: int) -> None:
-    """Make this worker exit when the process that started it (pid ``parent``) dies: a SIGKILLed ``bench run``
-    must not leave workers training on. PR_SET_PDEATHSIG on Linux, else a thread that watches the parent pid;
-    a parent that died before this call is caught by comparing with the pid it passed."""
+    """Make this worker exit when ``bench`` (pid ``parent``) dies: a SIGKILLed ``bench run`` must not leave
+    workers training on. PR_SET_PDEATHSIG ties the worker to its own parent: ``bench`` itself (spawn), or the
+    forkserver, which exits as soon as ``bench`` is gone (its end of a pipe closes); where the immediate parent
+    is not ``bench``, or prctl is missing, a thread also watches ``bench``'s pid. A ``bench`` that died before
+    this call is caught by checking that its pid still exists."""
     import ctypes
     import os
     import signal
     import threading
     import time
 
-    if os.getppid() != parent:
-        os._exit(1)
+    def alive() -> bool:
+        try:
+            os.kill(parent, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    tied = False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(1, signal.SIGKILL, 0, 0, 0) == 0:  # 1 = PR_SET_PDEATHSIG
-            if os.getppid() != parent:  # the parent died before the call
-                os._exit(1)
-            return
+        tied = libc.prctl(1, signal.SIGKILL, 0, 0, 0) == 0  # 1 = PR_SET_PDEATHSIG
+        libc.prctl(15, ctypes.c_char_p(PROCESS_NAME), 0, 0, 0)  # 15 = PR_SET_NAME
     except (OSError, AttributeError):
         pass
+    if not alive():
+        os._exit(1)
+    if tied and os.getppid() == parent:
+        return
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while alive():
             time.sleep(1.0)
         os._exit(1)
 
@@ -65,13 +88,22 @@ def _worker(spec: RunSpec, db_url: str, results_dir: str, events, parent: int) -
     execute(spec, db_url, results_dir, events)
 
 
+def _context():
+    """The forkserver (with :data:`PRELOAD`) where the platform has one, else spawn."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))  # the forkserver starts with the first run (once per process)
+    return ctx
+
+
 class LocalExecutor:
     """Runs on this machine, ``workers`` processes at a time."""
 
     def __init__(self, workers: int, checkpoint_dir: str | None = None):
         self.workers = max(1, workers)
         self.checkpoint_dir = checkpoint_dir  # replaces the caller's ``results_dir`` (``--checkpoint-dir``)
-        self.ctx = mp.get_context("spawn")
+        self.ctx = _context()
 
     def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
             on_event: Callable[[Event], None], stop: Callable[[], bool] | None = None) -> dict[str, str]:

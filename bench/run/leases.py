@@ -75,7 +75,17 @@ def dead_here(owner: str | None) -> bool:
         return True
     except (PermissionError, OverflowError):
         return False
-    return False
+    return _zombie(int(pid))
+
+
+def _zombie(pid: int) -> bool:
+    """True if ``pid`` has exited but is not yet reaped (state Z): a SIGKILLed worker whose parent died too
+    stays one until init reaps it, and forever under an init that never does (some containers' PID 1)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return False
 
 
 def free_dead_claim(store, run_id: str, owner: str | None) -> bool:
