@@ -19,8 +19,7 @@ import sqlalchemy as sa
 
 from algorithms import registry
 from algorithms.config import apply_overrides
-from bench.run import leases
-from bench.run.executors import LocalExecutor
+from bench.run.executors import PROCESS_NAME, LocalExecutor, start_forkserver
 from bench.run.grid import make_grid
 from bench.run.storage import Store, metrics_table
 
@@ -79,22 +78,24 @@ def wait_for(predicate, timeout: float, proc: subprocess.Popen | None = None, wh
 
 
 def kill_group(proc: subprocess.Popen) -> None:
-    """SIGKILL ``bench`` and its workers (one process group), unless it has already exited; return once its
-    processes are gone (a killed worker's pid still exists for a moment, and while it does its claim on the
-    run looks live: a re-run would skip the run as held)."""
-    tree = descendants(proc.pid)
-    if proc.poll() is None:
+    """SIGKILL ``bench``'s process group (``start_bench`` gives it its own: bench, the forkserver, the run
+    processes) and return once no process of it is left (a killed worker's pid still exists for a moment, and
+    while it does its claim on the run looks live: a re-run would skip the run as held)."""
+    try:
         os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
     proc.wait(timeout=30)
     for pipe in (proc.stdout, proc.stderr):
         if pipe is not None and not pipe.closed:
             pipe.close()
-    wait_for(lambda: not any(pid in _processes() and not leases._zombie(pid) for pid in tree), 30,
-             what="bench's processes exit")
+    deadline = time.monotonic() + 30
+    while group_members(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
-def _processes() -> dict[int, tuple[int, str]]:
-    """``{pid: (ppid, comm)}`` of every process visible in /proc."""
+def _processes() -> dict[int, tuple[int, int, str]]:
+    """``{pid: (ppid, process group, comm)}`` of every live process in /proc (zombies left out)."""
     table = {}
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -103,24 +104,24 @@ def _processes() -> dict[int, tuple[int, str]]:
             comm, rest = (entry / "stat").read_text().split(" (", 1)[1].rsplit(")", 1)
         except (OSError, IndexError, ValueError):
             continue
-        table[int(entry.name)] = (int(rest.split()[1]), comm)
+        state, ppid, pgid = rest.split()[:3]
+        if state != "Z":
+            table[int(entry.name)] = (int(ppid), int(pgid), comm)
     return table
 
 
-def descendants(parent: int) -> list[int]:
-    """Every process below ``parent`` (children, grandchildren: a forkserver's run processes)."""
-    table, found, frontier = _processes(), [], [parent]
-    while frontier:
-        kids = [pid for pid, (ppid, _) in table.items() if ppid in frontier]
-        found += kids
-        frontier = kids
-    return found
+def group_members(pgid: int) -> list[int]:
+    return [pid for pid, (_, group, _) in _processes().items() if group == pgid]
 
 
 def worker_pids(parent: int) -> list[int]:
-    """The run processes (named ``overbench-run``, :data:`bench.run.executors.PROCESS_NAME`) below ``parent``."""
-    table = _processes()
-    return [pid for pid in descendants(parent) if pid in table and table[pid][1] == "overbench-run"]
+    """The run processes (named :data:`bench.run.executors.PROCESS_NAME`) below ``parent``: its children or
+    grandchildren (forked by a forkserver it started)."""
+    table, found, frontier = _processes(), [], {parent}
+    while frontier:
+        frontier = {pid for pid, (ppid, _, _) in table.items() if ppid in frontier}
+        found += [pid for pid in frontier if table[pid][2] == PROCESS_NAME.decode()]
+    return found
 
 
 # ------------------------------------------------------------------------------------------------ bench list
@@ -399,3 +400,36 @@ def test_start_up_imports_stay_light():
         out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=False)
         assert out.returncode == 0, out.stderr
         assert out.stdout.strip() == expected, (code, out.stdout)
+
+
+def test_run_processes_import_benchs_code_not_a_checkout_in_the_working_directory(tmp_path):
+    """Started from a folder holding another copy of the packages (a second checkout), the run processes use
+    what ``bench`` imports: Python 3.11's forkserver would put its working directory first on its path."""
+    decoy = tmp_path / "algorithms"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text("from pathlib import Path\nPath(__file__).with_name('IMPORTED').touch()\n")
+    script = Path(sys.executable).with_name("bench")  # the console script: its path starts with the venv's bin/
+    assert script.is_file(), f"{script} missing (pip install -e . makes it)"
+    r = subprocess.run([str(script), "run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--workers", "1",
+                        "--out", str(tmp_path / "res"), "--no-progress", "--no-leaderboard", *TINY],
+                       check=False, cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0 and "1 done, 0 failed" in r.stdout, r.stdout + r.stderr
+    assert not (decoy / "IMPORTED").exists()
+
+
+def _threads_after_a_matmul(answer) -> None:
+    import numpy as np
+
+    a = np.ones((512, 512))
+    a @ a  # an OpenBLAS gemm: its thread pool, sized when numpy loaded (in the forkserver), would start here
+    answer.put(len(os.listdir("/proc/self/task")))  # counted before put starts the queue's feeder thread
+
+
+def test_a_process_forked_for_a_run_computes_on_one_thread():
+    ctx = start_forkserver()
+    answer = ctx.Queue()
+    proc = ctx.Process(target=_threads_after_a_matmul, args=(answer,))
+    proc.start()
+    threads = answer.get(timeout=120)
+    proc.join(timeout=30)
+    assert threads == 1

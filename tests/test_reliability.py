@@ -154,7 +154,7 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
     try:
         wait_for(lambda: len(worker_pids(proc.pid)) == 2, 120, proc, "two workers")
         workers = worker_pids(proc.pid)
-        # forked from one forkserver (bench's child), not children of bench: the chain below must still hold
+        # forked from one forkserver (bench's child), not bench's children: killing bench alone must still end them
         (server,) = {_parent(pid) for pid in workers}
         assert server != proc.pid and _parent(server) == proc.pid
         os.kill(proc.pid, signal.SIGKILL)  # the parent only, not its process group

@@ -7,10 +7,10 @@ to a Ray cluster (:class:`bench.run.ray_executor.RayExecutor`, ``--executor ray`
 :class:`LocalExecutor` starts one fresh process per run, at most ``workers`` at a time (each with
 ``torch.set_num_threads(1)``). A process per run isolates hard crashes: a run whose process dies (segfault,
 SIGKILL, out of memory) is marked ``failed`` and the others go on. The processes are forked from a
-*forkserver* that imported torch and the training code once (:data:`PRELOAD`), so a run does not pay the
-≈ 4 CPU-seconds of imports a spawned interpreter does (tests and tuning studies make hundreds of short runs);
-where the platform has no forkserver, they are spawned. Every run process is named ``overbench-run``
-(``/proc/<pid>/comm``, what ``ps``/``top`` show).
+*forkserver* that imported torch and the training code once (:data:`PRELOAD`, :func:`start_forkserver`), so a
+run does not pay the ≈ 4 CPU-seconds of imports a spawned interpreter does (a grid of many short runs, a
+tuning study); where the platform has no forkserver, they are spawned. Every run process is named
+``overbench-run`` (its ``comm``: ``ps -e``, ``top``, ``pgrep -x overbench-run``).
 """
 
 from __future__ import annotations
@@ -34,66 +34,88 @@ class Executor(Protocol):
 
 PRELOAD = ("torch", "algorithms.trainer", "bench.measure.compute", "bench.measure.instruments",
            "bench.run.leases", "bench.run.storage")
-"""Modules the forkserver imports before it forks a run's process (what :func:`bench.run.worker.execute` imports)."""
+"""Modules the forkserver imports before it forks a run's process (what :func:`bench.run.worker.execute` imports;
+gymnasium and the suites are imported by each run)."""
 
 PROCESS_NAME = b"overbench-run"
 
+ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""Thread pools sized when their library loads (numpy's OpenBLAS reads its variable then): set to 1 for the
+forkserver, unless the user set them, since the libraries are loaded there, before any run exists."""
 
-def _die_with_parent(parent: int) -> None:
-    """Make this worker exit when ``bench`` (pid ``parent``) dies: a SIGKILLed ``bench run`` must not leave
-    workers training on. PR_SET_PDEATHSIG ties the worker to its own parent: ``bench`` itself (spawn), or the
-    forkserver, which exits as soon as ``bench`` is gone (its end of a pipe closes); where the immediate parent
-    is not ``bench``, or prctl is missing, a thread also watches ``bench``'s pid. A ``bench`` that died before
-    this call is caught by checking that its pid still exists."""
+
+def _die_with_parent() -> None:
+    """Name this run process and make it exit when ``bench`` dies: a SIGKILLed ``bench run`` must not leave
+    workers training on.
+
+    A thread waits on multiprocessing's parent sentinel, a pipe whose other end only ``bench`` holds (it reads
+    as closed once ``bench`` is gone, reaped or not, whatever the process tree). PR_SET_PDEATHSIG also ties the
+    worker to its immediate parent: ``bench`` under spawn, else the forkserver — if the forkserver dies, its
+    runs die with it and ``bench`` marks them failed (a re-run resumes them), rather than train on unseen."""
     import ctypes
-    import os
     import signal
     import threading
-    import time
+    from multiprocessing.connection import wait
 
-    def alive() -> bool:
-        try:
-            os.kill(parent, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-
-    tied = False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        tied = libc.prctl(1, signal.SIGKILL, 0, 0, 0) == 0  # 1 = PR_SET_PDEATHSIG
         libc.prctl(15, ctypes.c_char_p(PROCESS_NAME), 0, 0, 0)  # 15 = PR_SET_NAME
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
-    if not alive():
+    sentinel = mp.parent_process().sentinel
+    if wait([sentinel], 0):  # bench died before this call
         os._exit(1)
-    if tied and os.getppid() == parent:
-        return
 
     def watch() -> None:
-        while alive():
-            time.sleep(1.0)
+        wait([sentinel])
         os._exit(1)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _worker(spec: RunSpec, db_url: str, results_dir: str, events, parent: int) -> None:
-    import os
-
-    _die_with_parent(parent)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+def _worker(spec: RunSpec, db_url: str, results_dir: str, events, environ: dict[str, str]) -> None:
+    """One run's process: ``environ`` is ``bench``'s environment when the run started (a forked process has
+    the forkserver's, set when it started), with :data:`ONE_THREAD` at 1 unless given."""
+    _die_with_parent()
+    os.environ.clear()
+    os.environ.update(environ)
+    for key in ONE_THREAD:
+        os.environ.setdefault(key, "1")
     execute(spec, db_url, results_dir, events)
 
 
-def _context():
-    """The forkserver (with :data:`PRELOAD`) where the platform has one, else spawn."""
-    if "forkserver" not in mp.get_all_start_methods():
+def start_forkserver():
+    """The multiprocessing context runs start in: the forkserver, started here if it is not running yet
+    (idempotent; :data:`PRELOAD` imported in it), where the platform has one and Python is 3.11 or newer,
+    else spawn.
+
+    The forkserver is started with this process's ``sys.path`` as its ``PYTHONPATH`` and ``PYTHONSAFEPATH``
+    set, so it imports the same files as ``bench`` (Python 3.11's forkserver ignores the parent's path and
+    would put its working directory first: run from a folder holding another checkout, it would preload
+    that one's code), and with :data:`ONE_THREAD`. A run process gets ``bench``'s environment as it is when
+    the run starts (:func:`_worker`), but the forkserver's umask and standard streams, those of the moment it
+    started (once per ``bench`` process)."""
+    import sys
+    from multiprocessing import forkserver
+
+    if "forkserver" not in mp.get_all_start_methods() or sys.version_info < (3, 11):  # no PYTHONSAFEPATH
         return mp.get_context("spawn")
+
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(list(PRELOAD))  # the forkserver starts with the first run (once per process)
+    ctx.set_forkserver_preload(list(PRELOAD))
+    start_env = {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "PYTHONSAFEPATH": "1",
+                 **{k: os.environ.get(k, "1") for k in ONE_THREAD}}
+    saved = {k: os.environ.get(k) for k in start_env}
+    os.environ.update(start_env)
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return ctx
 
 
@@ -103,7 +125,7 @@ class LocalExecutor:
     def __init__(self, workers: int, checkpoint_dir: str | None = None):
         self.workers = max(1, workers)
         self.checkpoint_dir = checkpoint_dir  # replaces the caller's ``results_dir`` (``--checkpoint-dir``)
-        self.ctx = _context()
+        self.ctx = None  # started with the first run() (start_forkserver)
 
     def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
             on_event: Callable[[Event], None], stop: Callable[[], bool] | None = None) -> dict[str, str]:
@@ -117,6 +139,7 @@ class LocalExecutor:
 
         store = Store(db_url)
         results_dir = self.checkpoint_dir or results_dir
+        self.ctx = start_forkserver()
         events = self.ctx.Queue()
         pending = list(specs)
         active: dict[str, mp.Process] = {}
@@ -140,7 +163,7 @@ class LocalExecutor:
             while pending or active:
                 while pending and len(active) < self.workers:
                     spec = pending.pop(0)
-                    proc = self.ctx.Process(target=_worker, args=(spec, db_url, results_dir, events, os.getpid()),
+                    proc = self.ctx.Process(target=_worker, args=(spec, db_url, results_dir, events, dict(os.environ)),
                                             name=f"overbench-{spec.run_id}", daemon=False)
                     proc.start()
                     active[spec.run_id] = proc

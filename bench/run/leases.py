@@ -60,7 +60,7 @@ def _now() -> datetime:
 
 def dead_here(owner: str | None) -> bool:
     """True if ``owner`` (``host:pid`` or ``host:pid:tag``, host as :func:`host_id`) was a process on this
-    machine (same boot, same pid namespace) that no longer exists
+    machine (same boot, same pid namespace) that no longer exists or has exited unreaped (a zombie)
     (its claim can go at once, without waiting for the lease: a SIGKILLed ``bench run`` re-run at once
     continues its runs; ``bench tune`` fails a killed trial the same way)."""
     if not isinstance(owner, str) or ":" not in owner:

@@ -12,7 +12,7 @@ import time
 def grid_steps_per_s(workers: int, env_id: str, runs: int, steps: int, warmup: int) -> float:
     """Env steps/s of ``runs`` DDPG runs (seeds 0..runs-1) on the local executor with ``workers``."""
     from algorithms.registry import parse
-    from bench.run.executors import LocalExecutor
+    from bench.run.executors import LocalExecutor, start_forkserver
     from bench.run.grid import make_grid
     from bench.run.storage import Store
 
@@ -26,6 +26,7 @@ def grid_steps_per_s(workers: int, env_id: str, runs: int, steps: int, warmup: i
         for s in specs:
             store.upsert_run(s.run_id, algo=s.algo, env=s.env, seed=s.seed, config=s.config,
                              total_steps=s.config["total_steps"])
+        start_forkserver()  # once per process: not inside the first timing only
         t = time.perf_counter()
         statuses = LocalExecutor(workers).run(specs, db, tmp, on_event=lambda ev: None)
         wall = time.perf_counter() - t

@@ -30,6 +30,23 @@ def bench_cmd(out: Path, seeds: int, steps: int) -> list[str]:
             "eval_episodes=1", "batch_size=32", "hidden=64,64"]
 
 
+def wait_group_gone(pgid: int, timeout: float = 30.0) -> None:
+    """Until no live process is left in process group ``pgid`` (a killed worker's claim looks live while its
+    pid exists, and the next command would skip its run as held)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = False
+        for entry in Path("/proc").iterdir():
+            try:
+                state, _, group = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:3]
+            except (OSError, ValueError, IndexError):
+                continue
+            alive |= entry.name.isdigit() and int(group) == pgid and state != "Z"
+        if not alive:
+            return
+        time.sleep(0.1)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kills", type=int, default=20)
@@ -55,6 +72,7 @@ def main() -> int:
             os.killpg(proc.pid, signal.SIGKILL)
             kills += 1
         proc.wait()
+        wait_group_gone(proc.pid)
         if attempts > 4 * args.kills:
             break
     final = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, check=False)
