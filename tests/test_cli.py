@@ -19,7 +19,8 @@ import sqlalchemy as sa
 
 from algorithms import registry
 from algorithms.config import apply_overrides
-from bench.run.executors import PROCESS_NAME, LocalExecutor, start_forkserver
+from bench.run import executors
+from bench.run.executors import PROCESS_NAME, LocalExecutor
 from bench.run.grid import make_grid
 from bench.run.storage import Store, metrics_table
 
@@ -81,16 +82,19 @@ def kill_group(proc: subprocess.Popen) -> None:
     """SIGKILL ``bench``'s process group (``start_bench`` gives it its own: bench, the forkserver, the run
     processes) and return once no process of it is left (a killed worker's pid still exists for a moment, and
     while it does its claim on the run looks live: a re-run would skip the run as held)."""
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
+    if proc.poll() is None or group_members(proc.pid):  # a group with members keeps its id: not a reused pid
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
     proc.wait(timeout=30)
     for pipe in (proc.stdout, proc.stderr):
         if pipe is not None and not pipe.closed:
             pipe.close()
     deadline = time.monotonic() + 30
-    while group_members(proc.pid) and time.monotonic() < deadline:
+    while group_members(proc.pid):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"bench's processes {group_members(proc.pid)} still exist 30 s after SIGKILL")
         time.sleep(0.1)
 
 
@@ -417,19 +421,33 @@ def test_run_processes_import_benchs_code_not_a_checkout_in_the_working_director
     assert not (decoy / "IMPORTED").exists()
 
 
-def _threads_after_a_matmul(answer) -> None:
-    import numpy as np
+THREADS_IN_A_RUN_PROCESS = """
+import os
+from bench.run.executors import start_forkserver
 
+def threads_after_a_matmul(answer):
+    import numpy as np
     a = np.ones((512, 512))
     a @ a  # an OpenBLAS gemm: its thread pool, sized when numpy loaded (in the forkserver), would start here
     answer.put(len(os.listdir("/proc/self/task")))  # counted before put starts the queue's feeder thread
 
-
-def test_a_process_forked_for_a_run_computes_on_one_thread():
+if __name__ == "__main__":
     ctx = start_forkserver()
     answer = ctx.Queue()
-    proc = ctx.Process(target=_threads_after_a_matmul, args=(answer,))
+    proc = ctx.Process(target=threads_after_a_matmul, args=(answer,))
     proc.start()
-    threads = answer.get(timeout=120)
+    print(answer.get(timeout=120))
     proc.join(timeout=30)
-    assert threads == 1
+"""
+
+
+@pytest.mark.skipif(sys.version_info < (3, 11), reason="Python 3.10 spawns run processes (no PYTHONSAFEPATH)")
+def test_a_process_forked_for_a_run_computes_on_one_thread(tmp_path):
+    """In a fresh process (so the forkserver is this test's), with no thread variable set by the caller."""
+    script = tmp_path / "threads.py"
+    script.write_text(THREADS_IN_A_RUN_PROCESS)
+    env = {k: v for k, v in _env().items() if k not in executors.ONE_THREAD}
+    r = subprocess.run([sys.executable, str(script)], check=False, cwd=tmp_path, env=env, capture_output=True,
+                       text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout.split()[-1]) == 1

@@ -9,6 +9,7 @@ import os
 import random
 import signal
 import subprocess
+import sys
 import time
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -155,8 +156,9 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
         wait_for(lambda: len(worker_pids(proc.pid)) == 2, 120, proc, "two workers")
         workers = worker_pids(proc.pid)
         # forked from one forkserver (bench's child), not bench's children: killing bench alone must still end them
-        (server,) = {_parent(pid) for pid in workers}
-        assert server != proc.pid and _parent(server) == proc.pid
+        if sys.version_info >= (3, 11):  # 3.10 spawns them (bench.run.executors.start_forkserver)
+            (server,) = {_parent(pid) for pid in workers}
+            assert server != proc.pid and _parent(server) == proc.pid
         os.kill(proc.pid, signal.SIGKILL)  # the parent only, not its process group
         proc.wait(timeout=30)
 

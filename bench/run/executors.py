@@ -85,30 +85,36 @@ def _worker(spec: RunSpec, db_url: str, results_dir: str, events, environ: dict[
     execute(spec, db_url, results_dir, events)
 
 
-def start_forkserver():
-    """The multiprocessing context runs start in: the forkserver, started here if it is not running yet
-    (idempotent; :data:`PRELOAD` imported in it), where the platform has one and Python is 3.11 or newer,
-    else spawn.
+def start_forkserver(warm: bool = False):
+    """The multiprocessing context runs start in: the forkserver, started here if it is not running (again)
+    with :data:`PRELOAD` imported in it, where the platform has one, Python is 3.11 or newer and ``-E`` is off;
+    else spawn. Cheap when the forkserver runs (a ``waitpid``): called before every run's start, so one that
+    died mid-grid is restarted the same way. ``warm`` waits until the forkserver has imported
+    :data:`PRELOAD` (its first fork waits for that), so a timing that follows does not include it.
 
     The forkserver is started with this process's ``sys.path`` as its ``PYTHONPATH`` and ``PYTHONSAFEPATH``
     set, so it imports the same files as ``bench`` (Python 3.11's forkserver ignores the parent's path and
     would put its working directory first: run from a folder holding another checkout, it would preload
-    that one's code), and with :data:`ONE_THREAD`. A run process gets ``bench``'s environment as it is when
-    the run starts (:func:`_worker`), but the forkserver's umask and standard streams, those of the moment it
-    started (once per ``bench`` process)."""
+    that one's code), and with :data:`ONE_THREAD`; the variables are this process's only while it starts (a
+    subprocess another thread starts meanwhile sees them too). A forkserver that other code started first in
+    this process has none of this. A run process gets ``bench``'s environment as it is when the run starts
+    (:func:`_worker`), but what the preloaded modules read at import (``leases.LEASE_S``, torch's and the
+    BLAS's settings), the umask and the standard streams are the forkserver's, from when it started."""
     import sys
-    from multiprocessing import forkserver
+    from multiprocessing import forkserver, process
 
-    if "forkserver" not in mp.get_all_start_methods() or sys.version_info < (3, 11):  # no PYTHONSAFEPATH
+    if ("forkserver" not in mp.get_all_start_methods() or sys.version_info < (3, 11)  # no PYTHONSAFEPATH
+            or (sys.flags.ignore_environment and not sys.flags.safe_path)):  # -E: it would ignore both
         return mp.get_context("spawn")
 
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(list(PRELOAD))
-    start_env = {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p), "PYTHONSAFEPATH": "1",
+    path = [p or process.ORIGINAL_DIR for p in sys.path if isinstance(p, str)]  # '' is the start-up cwd (spawn)
+    start_env = {"PYTHONPATH": os.pathsep.join(path), "PYTHONSAFEPATH": "1",
                  **{k: os.environ.get(k, "1") for k in ONE_THREAD}}
     saved = {k: os.environ.get(k) for k in start_env}
-    os.environ.update(start_env)
     try:
+        os.environ.update(start_env)
         forkserver.ensure_running()
     finally:
         for k, v in saved.items():
@@ -116,6 +122,10 @@ def start_forkserver():
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+    if warm:
+        proc = ctx.Process(target=os.getpid)
+        proc.start()
+        proc.join()
     return ctx
 
 
@@ -163,6 +173,7 @@ class LocalExecutor:
             while pending or active:
                 while pending and len(active) < self.workers:
                     spec = pending.pop(0)
+                    self.ctx = start_forkserver()  # restarts one that died (a waitpid when it runs)
                     proc = self.ctx.Process(target=_worker, args=(spec, db_url, results_dir, events, dict(os.environ)),
                                             name=f"overbench-{spec.run_id}", daemon=False)
                     proc.start()

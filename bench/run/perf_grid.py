@@ -26,7 +26,7 @@ def grid_steps_per_s(workers: int, env_id: str, runs: int, steps: int, warmup: i
         for s in specs:
             store.upsert_run(s.run_id, algo=s.algo, env=s.env, seed=s.seed, config=s.config,
                              total_steps=s.config["total_steps"])
-        start_forkserver()  # once per process: not inside the first timing only
+        start_forkserver(warm=True)  # its imports once per process, outside every timing
         t = time.perf_counter()
         statuses = LocalExecutor(workers).run(specs, db, tmp, on_event=lambda ev: None)
         wall = time.perf_counter() - t

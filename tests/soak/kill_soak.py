@@ -45,6 +45,7 @@ def wait_group_gone(pgid: int, timeout: float = 30.0) -> None:
         if not alive:
             return
         time.sleep(0.1)
+    raise RuntimeError(f"processes of the killed group {pgid} still exist {timeout:.0f} s after SIGKILL")
 
 
 def main() -> int:
