@@ -451,3 +451,35 @@ def test_a_process_forked_for_a_run_computes_on_one_thread(tmp_path):
                        text=True, timeout=240)
     assert r.returncode == 0, r.stderr
     assert int(r.stdout.split()[-1]) == 1
+
+
+@pytest.mark.skipif(sys.version_info < (3, 11), reason="Python 3.10 spawns run processes (no PYTHONSAFEPATH)")
+def test_a_forkserver_that_dies_mid_grid_is_restarted_with_benchs_path(tmp_path):
+    """The forkserver killed while the first of two runs trains (that run fails with it); the second run's
+    process comes from a new forkserver started as the first was (multiprocessing's own restart would have
+    neither bench's path nor the thread settings)."""
+    from multiprocessing import forkserver
+
+    out = tmp_path / "res"
+    cfg = apply_overrides(registry.parse("ddpg").config(), [*OVERRIDES, "total_steps=600", "eval_every=200"])
+    specs = make_grid([("ddpg", cfg)], ["Pendulum-v1"], [0, 1])
+    url = db_url(out)
+    store = Store(url)
+    for spec in specs:
+        store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=spec.seed, config=spec.config,
+                         total_steps=spec.config["total_steps"])
+    servers: list[int] = []
+
+    def on_event(event: tuple) -> None:
+        pid = forkserver._forkserver._forkserver_pid  # private: the pid multiprocessing keeps
+        if not servers or servers[-1] != pid:
+            servers.append(pid)
+            if len(servers) == 1:
+                os.kill(pid, signal.SIGKILL)
+
+    statuses = LocalExecutor(1).run(specs, url, str(out), on_event)
+    assert statuses == {specs[0].run_id: "failed", specs[1].run_id: "done"}
+    server = forkserver._forkserver._forkserver_pid
+    assert server != servers[0]
+    assert b"PYTHONSAFEPATH=1" in Path(f"/proc/{server}/environ").read_bytes()
+    store.close()
