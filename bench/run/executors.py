@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import queue
+import time
 from collections.abc import Callable
+from multiprocessing.connection import wait
 from typing import Protocol
 
 from bench.run.grid import RunSpec
@@ -87,7 +88,7 @@ def _worker(spec: RunSpec, db_url: str, results_dir: str, events, environ: dict[
 
 def start_forkserver(warm: bool = False):
     """The multiprocessing context runs start in: the forkserver, started here if it is not running (again)
-    with :data:`PRELOAD` imported in it, where the platform has one, Python is 3.11 or newer and ``-E`` is off;
+    with :data:`PRELOAD` imported in it, where the platform has one, Python is 3.11 or newer and ``-E``/``-I`` are off;
     else spawn. Cheap when the forkserver runs (a ``waitpid``): called before every run's start, so one that
     died mid-grid is restarted the same way. ``warm`` waits until the forkserver has imported
     :data:`PRELOAD` (its first fork waits for that), so a timing that follows does not include it.
@@ -104,7 +105,7 @@ def start_forkserver(warm: bool = False):
     from multiprocessing import forkserver, process
 
     if ("forkserver" not in mp.get_all_start_methods() or sys.version_info < (3, 11)  # no PYTHONSAFEPATH
-            or (sys.flags.ignore_environment and not sys.flags.safe_path)):  # -E: it would ignore both
+            or sys.flags.ignore_environment):  # -E / -I: it would ignore PYTHONPATH
         return mp.get_context("spawn")
 
     ctx = mp.get_context("forkserver")
@@ -137,6 +138,22 @@ class LocalExecutor:
         self.checkpoint_dir = checkpoint_dir  # replaces the caller's ``results_dir`` (``--checkpoint-dir``)
         self.ctx = None  # started with the first run() (start_forkserver)
 
+    def _start(self, spec: RunSpec, db_url: str, results_dir: str, events) -> mp.Process:
+        """Start ``spec``'s process; once more after a moment if the forkserver was just dying (a run it took
+        down can be seen dead a moment before the forkserver can be reaped and restarted)."""
+        for attempt in (0, 1):
+            self.ctx = start_forkserver()  # restarts one that died (a waitpid when it runs)
+            proc = self.ctx.Process(target=_worker, args=(spec, db_url, results_dir, events, dict(os.environ)),
+                                    name=f"overbench-{spec.run_id}", daemon=False)
+            try:
+                proc.start()
+                return proc
+            except (EOFError, OSError):
+                if attempt:
+                    raise
+                time.sleep(0.5)
+        raise AssertionError("unreachable")
+
     def run(self, specs: list[RunSpec], db_url: str, results_dir: str,
             on_event: Callable[[Event], None], stop: Callable[[], bool] | None = None) -> dict[str, str]:
         """Run ``specs``; return ``{run_id: status}``.
@@ -149,35 +166,35 @@ class LocalExecutor:
 
         store = Store(db_url)
         results_dir = self.checkpoint_dir or results_dir
-        self.ctx = start_forkserver()
-        events = self.ctx.Queue()
         pending = list(specs)
         active: dict[str, mp.Process] = {}
+        pipes: dict = {}  # receiving end -> run id: one pipe per run, so a run killed mid-send wedges no other
         statuses: dict[str, str] = {}
 
         def drain(timeout: float) -> None:
-            try:
-                ev = events.get(timeout=timeout)
-            except queue.Empty:
-                return
-            while True:
-                on_event(ev)
-                if ev[1] in ("done", "failed", "diverged", "held"):
-                    statuses[ev[0]] = ev[1]
+            for conn in wait(list(pipes), timeout) if pipes else []:
                 try:
-                    ev = events.get_nowait()
-                except queue.Empty:
-                    return
+                    while True:
+                        ev = conn.recv()
+                        on_event(ev)
+                        if ev[1] in ("done", "failed", "diverged", "held"):
+                            statuses[ev[0]] = ev[1]
+                        if not conn.poll():
+                            break
+                except (EOFError, OSError):  # the run's process is gone
+                    del pipes[conn]
+                    conn.close()
 
         try:
             while pending or active:
                 while pending and len(active) < self.workers:
                     spec = pending.pop(0)
-                    self.ctx = start_forkserver()  # restarts one that died (a waitpid when it runs)
-                    proc = self.ctx.Process(target=_worker, args=(spec, db_url, results_dir, events, dict(os.environ)),
-                                            name=f"overbench-{spec.run_id}", daemon=False)
-                    proc.start()
-                    active[spec.run_id] = proc
+                    recv, send = mp.Pipe(duplex=False)
+                    active[spec.run_id] = self._start(spec, db_url, results_dir, _PipeEvents(send))
+                    send.close()  # the run's process holds the only sending end: EOF once it is gone
+                    pipes[recv] = spec.run_id
+                if not pipes:
+                    time.sleep(0.2)
                 drain(0.2)
                 if stop is not None and stop():
                     _terminate(active.values())
@@ -187,7 +204,7 @@ class LocalExecutor:
                         continue
                     proc.join()
                     del active[run_id]
-                    drain(0.0)
+                    drain(0.0)  # its last events, if any are still unread
                     if run_id not in statuses:
                         row = store.get_run(run_id) or {}
                         status = row.get("status")
@@ -201,6 +218,17 @@ class LocalExecutor:
             _terminate(active.values())
             raise
         return statuses
+
+
+class _PipeEvents:
+    """``events.put`` for :func:`bench.run.worker.execute` over a run's own pipe: no feeder thread and no lock
+    shared with other runs (a ``multiprocessing.Queue``'s write lock stays taken when its holder is killed)."""
+
+    def __init__(self, conn):
+        self.conn = conn
+
+    def put(self, event: tuple) -> None:
+        self.conn.send(event)
 
 
 def _terminate(procs) -> None:
