@@ -28,6 +28,7 @@ from bench.run.schema import runs_table
 from bench.run.storage import Store
 from tests.test_cli import (
     OVERRIDES,
+    _processes,
     bench,
     db_url,
     eval_steps,
@@ -170,7 +171,7 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
 
 
 def _parent(pid: int) -> int:
-    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    return _processes()[pid][0]
 
 
 def _state(pid: int) -> str:

@@ -56,7 +56,6 @@ def _die_with_parent() -> None:
     import ctypes
     import signal
     import threading
-    from multiprocessing.connection import wait
 
     try:
         libc = ctypes.CDLL(None, use_errno=True)
