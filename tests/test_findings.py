@@ -17,6 +17,7 @@ import pytest
 
 from bench.report import claims, findings, stats
 from bench.report.claims import CONFIRMED, INCONCLUSIVE, NO_DATA, NOT_CONFIRMED, combine, verdict
+from bench.report.selection import Selection
 from bench.run import estimate as est
 from bench.run.storage import Store
 from tests.test_cli import bench
@@ -209,6 +210,45 @@ def test_no_significant_benefit_of_the_model_expansions_by_hand():
     assert (row.estimate.lo, row.estimate.hi, row.verdict) == (0.5, 0.5, CONFIRMED)
     assert verdict(0.5, 0.5, 0.5, "<") == INCONCLUSIVE
     assert set(f.tables["stand"]["algo"]) == {"mve", "steve"} and set(f.tables["stand"]["against"]) == {"td3"}
+
+
+def test_one_interval_per_quantity_and_its_exact_mirror():
+    """P(X > Y) on one measure gets one CI wherever it is asked for: claim (6)'s row and its "stand" table print
+    the same interval (they used differently keyed bootstraps, and P(mve > td3)'s lower end sat on either side
+    of 0.5); and P(Y > X) is the exact mirror [1 − hi, 1 − lo]."""
+    rng = np.random.default_rng(5)
+    finals = pd.DataFrame([(f"{a}-{t}-{s}", a, t, s, rng.normal(0.3 * i, 1.0)) for i, a in
+                           enumerate(("td3", "mve", "mmddpg-8-avg")) for t in ("A", "B", "C") for s in range(5)],
+                          columns=["run_id", "algo", "env", "seed", "value"])
+    xy, yx = claims.poi_ci(finals, "mve", "td3", "final"), claims.poi_ci(finals, "td3", "mve", "final")
+    assert 0 < xy.lo < xy.point < xy.hi < 1
+    assert (yx.point, yx.lo, yx.hi) == pytest.approx((1 - xy.point, 1 - xy.hi, 1 - xy.lo), abs=1e-12)
+    assert [s.algo for s in yx.sides] == ["td3", "mve"]
+    frame = finals.rename(columns={"value": "q_mean"}).assign(bias_mean=finals["value"], step=5000)
+    f = claims.claim_others(frame, finals, pd.DataFrame(), ["mve", "td3", "mmddpg-8-avg"])
+    stand = f.tables["stand"].set_index(["algo", "against", "measure"])
+    for row in f.rows:
+        y = "td3" if "> td3)" in row.what else "mmddpg-8-avg"
+        t = stand.loc[("mve", y, "final return")]
+        assert (row.estimate.point, row.estimate.lo, row.estimate.hi) == (t["P"], t["lo"], t["hi"])
+
+
+def test_a_verdict_that_changes_with_the_bootstrap_seed_is_flagged_borderline():
+    """The primary CI [0.51, 0.6] confirms "> 0.5"; 5 of the 10 other seeds give [0.49, 0.6] (inconclusive): the
+    row says so, and the claim, whose verdict would then be inconclusive, is flagged too; a stable row is not."""
+    sel = Selection("x", np.zeros((5, 2)), ["A", "B"])
+    shaky = claims.Estimate(0.55, 0.51, 0.6, [sel, sel], lambda i: (0.49, 0.6) if i % 2 else (0.51, 0.6))
+    steady = claims.Estimate(0.7, 0.6, 0.8, [sel, sel], lambda i: (0.6 + i / 100, 0.8))
+    row, ok = claims._row("P(x > y)", shaky, 0.5, ">"), claims._row("P(x > z)", steady, 0.5, ">")
+    assert (row.verdict, row.flips, row.alternative) == (CONFIRMED, 5, INCONCLUSIVE)
+    assert row.verdict_text == "confirmed (borderline: 5 of 10 other bootstrap seeds give inconclusive)"
+    assert (ok.flips, ok.alternative, ok.verdict_text) == (0, None, CONFIRMED)
+    f = claims.Finding(3, "c", [row, ok], verdict=claims.combine([row.verdict, ok.verdict]))
+    assert f.verdict_text == "confirmed (borderline: inconclusive with other bootstrap seeds)"
+    assert "borderline: 5 of 10" in "\n".join(findings._finding_lines(f))
+    # too few runs: inconclusive by the rule whatever the seed, nothing to flag
+    few = claims.Estimate(0.55, 0.51, 0.6, [Selection("x", np.zeros((3, 2)), ["A", "B"])] * 2, shaky.reseed)
+    assert claims._row("P(x > y)", few, 0.5, ">").flips == 0
 
 
 def test_claims_without_their_algorithms_say_no_data():

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import re
 import zlib
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +44,9 @@ CONFIRMED, NOT_CONFIRMED, INCONCLUSIVE, NO_DATA = "confirmed", "not confirmed", 
 MARGIN = 0.2
 """Margin on P(X > Y): "comparable" (claim 3) needs the CI's lower end ≥ 0.3, "no significant benefit"
 (claim 6) its upper end ≤ 0.7."""
+RESEEDS = 10
+"""Other bootstrap seeds every verdict is re-derived with (:func:`_row`): a verdict that changes with the seed
+is flagged *borderline* — its deciding CI end sits within the bootstrap's own Monte-Carlo noise of the value."""
 
 
 @dataclass
@@ -54,6 +59,8 @@ class Estimate:
     sides: list[Selection]
     """The runs behind it, on the same tasks: one selection for a mean (:func:`matrix`), ``[X, Y]`` for a
     comparison (:func:`paired`); each with its own run count, seeds and tasks left out."""
+    reseed: Callable[[int], tuple[float, float]] | None = None
+    """i -> (lo, hi): the same CI from the bootstrap with its i-th other seed (i ≥ 1; the stability check)."""
 
     @property
     def runs(self) -> int:
@@ -86,6 +93,18 @@ class Row:
     direction: str  # ">", "<", "≈" or "≤" (or "=" for exact counts)
     verdict: str
     detail: str = ""
+    flips: int = 0
+    """Of the :data:`RESEEDS` other bootstrap seeds, how many give another verdict (0: stable)."""
+    alternative: str | None = None
+    """The verdict those seeds give most often (None when stable)."""
+
+    @property
+    def verdict_text(self) -> str:
+        """The verdict, with the stability check's flag when it is borderline."""
+        if not self.flips:
+            return self.verdict
+        give = "gives" if self.flips == 1 else "give"
+        return f"{self.verdict} (borderline: {self.flips} of {RESEEDS} other bootstrap seeds {give} {self.alternative})"
 
 
 @dataclass
@@ -98,6 +117,19 @@ class Finding:
     verdict: str = NO_DATA
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def alternative(self) -> str | None:
+        """The claim's verdict if its borderline rows took their other verdict, where that differs (else None)."""
+        if not any(r.flips for r in self.rows):
+            return None
+        other = combine([r.alternative if r.flips else r.verdict for r in self.rows])
+        return other if other != self.verdict else None
+
+    @property
+    def verdict_text(self) -> str:
+        alt = self.alternative
+        return self.verdict if alt is None else f"{self.verdict} (borderline: {alt} with other bootstrap seeds)"
 
 
 # -- the rule ------------------------------------------------------------------------------------------
@@ -143,8 +175,10 @@ def per_run(frame: pd.DataFrame, column: str, part: str = "all") -> pd.DataFrame
     return pd.DataFrame(rows, columns=cols)
 
 
-def _rng(*key: str) -> np.random.Generator:
-    return np.random.default_rng([BOOT_SEED, zlib.crc32(":".join(key).encode())])
+def _rng(*key: str, reseed: int = 0) -> np.random.Generator:
+    """The bootstrap's fixed RNG for one quantity (``key``); ``reseed`` i ≥ 1: its i-th other seed."""
+    base = [BOOT_SEED, zlib.crc32(":".join(key).encode())]
+    return np.random.default_rng(base + [reseed] if reseed else base)
 
 
 def mean_ci(values: pd.DataFrame, algo: str, key: str = "", reps: int = BOOT_REPS) -> Estimate | None:
@@ -152,19 +186,34 @@ def mean_ci(values: pd.DataFrame, algo: str, key: str = "", reps: int = BOOT_REP
     sel = matrix(values, algo)
     if not sel.tasks:
         return None
-    point, lo, hi = stats.stratified_bootstrap_ci(sel.values, stats.mean_score, reps=reps, confidence=CONFIDENCE,
-                                                  rng=_rng("mean", key, algo))
-    return Estimate(point, lo, hi, [sel])
+    def ci(i: int = 0) -> tuple[float, float, float]:
+        return stats.stratified_bootstrap_ci(sel.values, stats.mean_score, reps=reps, confidence=CONFIDENCE,
+                                             rng=_rng("mean", key, algo, reseed=i))
+
+    point, lo, hi = ci()
+    return Estimate(point, lo, hi, [sel], lambda i: ci(i)[1:])
 
 
 def poi_ci(values: pd.DataFrame, x: str, y: str, key: str = "", reps: int = BOOT_REPS) -> Estimate | None:
-    """P(X > Y) over the tasks both have (:func:`paired`), with its CI; None when they share no task."""
-    sx, sy = paired(values, x, y)
-    if not sx.tasks:
+    """P(X > Y) over the tasks both have (:func:`paired`), with its CI; None when they share no task.
+
+    One quantity, one interval: ``key`` names the measure (``values``' quantity), and the bootstrap runs on the
+    pair in sorted order with an RNG keyed by (measure, pair), so every claim row and table asking for
+    P(X > Y) on one measure prints the same CI, and P(Y > X) is its mirror (1 − P, [1 − hi, 1 − lo]: ties
+    count ½ and percentiles interpolate linearly, so the mirror is exact)."""
+    a, b = sorted((x, y))
+    sa, sb = paired(values, a, b)
+    if not sa.tasks:
         return None
-    point, lo, hi = stats.probability_of_improvement_ci(sx.values, sy.values, reps=reps, confidence=CONFIDENCE,
-                                                        rng=_rng("poi", key, x, y))
-    return Estimate(point, lo, hi, [sx, sy])
+    flip = (a, b) != (x, y)
+
+    def ci(i: int = 0) -> tuple[float, float, float]:
+        p, lo, hi = stats.probability_of_improvement_ci(sa.values, sb.values, reps=reps, confidence=CONFIDENCE,
+                                                        rng=_rng("poi", key, a, b, reseed=i))
+        return (1.0 - p, 1.0 - hi, 1.0 - lo) if flip else (p, lo, hi)
+
+    point, lo, hi = ci()
+    return Estimate(point, lo, hi, [sb, sa] if flip else [sa, sb], lambda i: ci(i)[1:])
 
 
 def difference_ci(x: np.ndarray, y: np.ndarray, *, reps: int = BOOT_REPS, confidence: float = CONFIDENCE,
@@ -183,9 +232,17 @@ def difference_ci(x: np.ndarray, y: np.ndarray, *, reps: int = BOOT_REPS, confid
 
 
 def _row(what: str, est: Estimate | None, value: float, direction: str, detail: str = "") -> Row:
+    """The checked statement, its verdict by the rule, and the stability check: the verdict re-derived from the
+    CI of each of :data:`RESEEDS` other bootstrap seeds (the same runs; only the resampling differs)."""
     if est is None:
         return Row(what, None, value, direction, NO_DATA, detail)
-    return Row(what, est, value, direction, verdict(est.lo, est.hi, value, direction, est.runs), detail)
+    row = Row(what, est, value, direction, verdict(est.lo, est.hi, value, direction, est.runs), detail)
+    if est.reseed is not None and est.runs > FEW_CI and not est.degenerate:
+        others = Counter(v for i in range(1, RESEEDS + 1)
+                         if (v := verdict(*est.reseed(i), value, direction, est.runs)) != row.verdict)
+        if others:
+            row.flips, row.alternative = sum(others.values()), others.most_common(1)[0][0]
+    return row
 
 
 def _cell_table(values: dict[str, pd.DataFrame], algos: list[str]) -> pd.DataFrame:
@@ -336,7 +393,8 @@ def claim_compute(run_stats: pd.DataFrame, algos: list[str], table2) -> Finding:
             if not sx.tasks:
                 continue
             point, lo, hi = difference_ci(sx.values, sy.values, rng=_rng("ms", a))
-            est = Estimate(point, lo, hi, [sx, sy])
+            est = Estimate(point, lo, hi, [sx, sy], lambda i, sx=sx, sy=sy, a=a: difference_ci(
+                sx.values, sy.values, rng=_rng("ms", a, reseed=i))[1:])
             f.rows.append(_row(f"{a} − td3: ms per update (paper: {'less' if direction == '<' else 'more'})",
                                est, 0.0, direction))
     f.verdict = combine([r.verdict for r in f.rows])
@@ -358,15 +416,16 @@ def claim_others(frame: pd.DataFrame, finals: pd.DataFrame, run_stats: pd.DataFr
         for y in ("mmddpg-8-avg", "td3"):
             if y in algos:
                 f.rows.append(_row(f"P({a} > {y}) on final return (no significant benefit: CI not above 0.5, "
-                                   f"upper end ≤ {0.5 + MARGIN:.1f})", poi_ci(finals, a, y, "final6"), 0.5, "≤"))
+                                   f"upper end ≤ {0.5 + MARGIN:.1f})", poi_ci(finals, a, y, "final"), 0.5, "≤"))
     f.verdict = combine([r.verdict for r in f.rows])
     stand = []
     q, bias = per_run(frame, "q_mean"), per_run(frame, "bias_mean")
     for a in scope:
         for y in ("ddpg", "mmddpg-8-avg", "td3"):
             if y in algos:
-                for name, values in (("final return", finals), ("average Q", q), ("bias Q − G", bias)):
-                    est = poi_ci(values, a, y, name)
+                for name, key, values in (("final return", "final", finals), ("average Q", "q_mean", q),
+                                          ("bias Q − G", "bias_mean", bias)):
+                    est = poi_ci(values, a, y, key)  # the keys of claims (2) and (3): one CI per quantity
                     if est is not None:
                         stand.append({"algo": a, "against": y, "measure": name, "P": est.point, "lo": est.lo,
                                       "hi": est.hi, "runs": est.runs_label, "tasks": len(est.tasks)})

@@ -40,8 +40,11 @@ RULE = ("Verdict rule: a claim \"X > v\" is **confirmed** when the whole 95% boo
         f"≤ {0.5 + claims.MARGIN:.1f}. Exact counts (Table II) are "
         "confirmed when every run equals the paper. A claim with several rows is not confirmed if any row is "
         "not, confirmed if all are, else inconclusive. Per-run values are means over the run's evaluations; "
-        "CIs are stratified over tasks (2,000 resamples, fixed seeds); P(X > Y) is the probability of "
-        "improvement averaged over tasks.")
+        "CIs are stratified over tasks (2,000 resamples, a fixed seed per quantity: one quantity has one CI "
+        "wherever it appears); P(X > Y) is the probability of improvement averaged over tasks. Every verdict is "
+        f"re-derived with {claims.RESEEDS} other bootstrap seeds: one that changes is marked **borderline** "
+        "(its CI end lies within the bootstrap's own noise of v), and so is a claim whose verdict would change "
+        "with them.")
 
 
 TABLE_CAPTIONS = {
@@ -160,7 +163,7 @@ def _frame_md(df: pd.DataFrame) -> list[str]:
 
 def _finding_lines(f: Finding, tables: bool | tuple[str, ...] = True) -> list[str]:
     """A claim's section: verdict, rows, and its tables (all, none, or those named)."""
-    lines = [f"## ({f.number}) {f.claim}", "", f"**Verdict: {f.verdict}.**", ""]
+    lines = [f"## ({f.number}) {f.claim}", "", f"**Verdict: {f.verdict_text}.**", ""]
     if not f.rows and not any(len(t) for t in f.tables.values()):
         return [*lines, ("No data at this budget: the database holds no runs of the algorithms this claim is "
                         "about, or they logged none of its columns."), ""]
@@ -174,7 +177,7 @@ def _finding_lines(f: Finding, tables: bool | tuple[str, ...] = True) -> list[st
                 continue
             ci = f"{_num(e.point)} [{_num(e.lo)}, {_num(e.hi)}]" + (" (no CI: 1 run per task)" if e.degenerate else "")
             why = f" ({e.runs} run(s) per task: too few)" if e.runs <= FEW_CI and r.verdict == claims.INCONCLUSIVE else ""
-            rows.append([r.what, ci, f"{r.direction} {r.value:g}", e.runs_label, _seeds(e), r.verdict + why])
+            rows.append([r.what, ci, f"{r.direction} {r.value:g}", e.runs_label, _seeds(e), r.verdict_text + why])
         lines += _md(["statement", "estimate [95% CI]", "claim", "runs per task", "seeds", "verdict"], rows)
     for name, table in f.tables.items():
         if not (tables is True or (tables and name in tables)):
@@ -243,7 +246,7 @@ def render(report: Report, db_label: str) -> str:
              f"- Machine: {', '.join(h['hosts']) or 'unknown'} ({h['versions'].get('machine', 'not recorded')})",
              f"- Generated: {h['date']} by `bench findings` from the run database", "", RULE, "",
              "## Summary", ""]
-    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict] for f in report.findings])
+    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict_text] for f in report.findings])
     for f in report.findings:
         lines += _finding_lines(f)
     lines += published_lines(report.group)
@@ -409,7 +412,7 @@ def render_readme(report: Report, readme: Path, out: Path, findings_path: Path, 
     link = Path(os.path.relpath(findings_path, readme.parent)).as_posix()
     lines += ["## Findings", "", RULE, "",
               f"The per-task tables behind every row: [{link}]({link}).", ""]
-    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict] for f in report.findings])
+    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict_text] for f in report.findings])
     for f in report.findings:
         lines += ["#" + line if line.startswith("## ") else line for line in _finding_lines(f, tables=README_TABLES)]
     lines += ["## Leaderboard", "",
