@@ -509,9 +509,14 @@ def cmd_findings(args, console: Console) -> int:
     plan = findings_plan(args)
     from bench.run.worker import _safe_url
 
-    path, report = findings.write(Store(db), args.out, _safe_url(db))
+    from bench.run.archive import packed_path
+    from bench.run.storage import sqlite_file
+
+    file = sqlite_file(db)
+    packed = packed_path(file).name if file and packed_path(file).exists() else None  # a committed campaign
+    path, report = findings.write(Store(db), args.out, _safe_url(db), packed)
     for f in report.findings:
-        console.print(f"({f.number}) {f.claim}: [bold]{f.verdict}[/]", soft_wrap=True)
+        console.print(f"({f.number}) {f.claim}: [bold]{f.verdict_text}[/]", soft_wrap=True)
     written = [str(path)]
     if args.readme:
         readme = Path(args.readme)

@@ -403,6 +403,21 @@ def test_estimate_is_printed_before_a_grid_and_uses_the_database(campaign):
 
 
 @ON_ONE_WORKER
+def test_the_database_line_names_the_packed_copy_beside_it(campaign, tmp_path):
+    """A working copy with its packed copy beside it (a committed campaign) is named as such; without one not."""
+    import shutil
+
+    assert "committed packed as" not in campaign["md"]
+    db = tmp_path / "overbench.db"
+    shutil.copy(campaign["out"] / "overbench.db", db)
+    assert bench(tmp_path, "db", "pack", "--db", f"sqlite:///{db}").returncode == 0
+    r = bench(tmp_path, "findings", "--db", f"sqlite:///{db}", "--out", str(tmp_path / "f"))
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in (tmp_path / "f" / "findings.md").read_text().splitlines() if x.startswith("- Database:"))
+    assert "(the git-ignored working copy; committed packed as `overbench.db.xz` beside it" in line
+
+
+@ON_ONE_WORKER
 def test_every_claim_section_renders_with_numbers(campaign):
     md = campaign["md"]
     for number in range(1, 7):

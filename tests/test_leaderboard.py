@@ -185,6 +185,24 @@ def test_a_suite_with_algorithms_the_aggregates_leave_out_gets_its_own(loaded):
     assert "not shown (they lack tasks): mddpg-5" in plots._subtitle(v.agg, v.agg.iqm)  # the figure says so too
 
 
+def test_a_lead_at_the_first_evaluation_says_so(loaded):
+    """The summary's leader on maximum return names the step when its maximum is the first evaluation (a
+    return reached before most updates, not learning: SAC's 990 on Ant-v5 at step 1,000 in the campaign)."""
+    frame, group, _ = loaded
+    t = model.tables(frame)
+    hop = t["max"][("HopperBulletEnv-v0", "ddpg")]  # max 28 at eval 3 of 4
+    steps = sorted(frame.loc[(frame["env"] == "HopperBulletEnv-v0") & (frame["algo"] == "ddpg"), "step"].unique())
+    assert (hop.at_step, hop.first_step) == (steps[2], steps[0])
+    line = next(x for x in leaderboard._summary(leaderboard.view(group, normalise="minmax"), ["HopperBulletEnv-v0"])
+                if "HopperBulletEnv-v0" in x)
+    assert "first evaluation" not in line
+    first = (frame["env"] == "HopperBulletEnv-v0") & (frame["step"] == steps[0])
+    v = leaderboard.view(_sub(group, frame.assign(eval_return=frame["eval_return"].where(~first, 1000.0))),
+                         normalise="minmax")
+    line = next(x for x in leaderboard._summary(v, ["HopperBulletEnv-v0"]) if "HopperBulletEnv-v0" in x)
+    assert f"; at its first evaluation, step {steps[0]:,})" in line
+
+
 def test_single_algorithm_has_nothing_to_aggregate(loaded):
     frame, group, _ = loaded
     md = leaderboard.render_markdown(leaderboard.view(_sub(group, frame[frame["algo"] == "ddpg"]), normalise="minmax"))

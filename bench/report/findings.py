@@ -234,11 +234,15 @@ def published_lines(group: Group) -> list[str]:
     return lines
 
 
-def render(report: Report, db_label: str) -> str:
+def render(report: Report, db_label: str, packed: str | None = None) -> str:
+    """findings.md; ``packed``: the name of the packed copy beside a SQLite ``db_label`` (a committed campaign)."""
     h = report.header
     steps = ", ".join(f"{s:,}" for s in h["steps"]) or "–"
     lines = ["# Findings: the paper's claims at this budget", "",
-             (f"- Database: `{db_label}`; budget: {steps} environment steps per run, "
+             (f"- Database: `{db_label}`"
+              + (f" (the git-ignored working copy; committed packed as `{packed}` beside it: `make campaign-report` "
+                 "runs `bench db pack` after this report, `bench db unpack` restores it)" if packed else "")
+              + f"; budget: {steps} environment steps per run, "
              f"{', '.join(map(str, h['seeds'])) or 0} scored seed(s) per task × algorithm, {h['runs']} run(s); "
              f"tasks: {', '.join(h['tasks']) or '–'}; algorithms: {', '.join(h['algos']) or '–'}"),
              f"- Setting: {report.group.label or 'the only one in the database'}"
@@ -253,12 +257,12 @@ def render(report: Report, db_label: str) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def write(store, out: str | Path, db_label: str) -> tuple[Path, Report]:
+def write(store, out: str | Path, db_label: str, packed: str | None = None) -> tuple[Path, Report]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     report = build(store)
     path = out / "findings.md"
-    path.write_text(render(report, db_label))
+    path.write_text(render(report, db_label, packed))
     return path, report
 
 

@@ -98,7 +98,10 @@ def _summary(v: View, envs: list[str]) -> list[str]:
     for env in envs:
         ranked = sorted(((c.mean, a) for (e, a), c in t["max"].items() if e == env), reverse=True)
         lead = t["max"][(env, ranked[0][1])]
-        text = f"- **{env}**: {ranked[0][1]} leads on maximum average return ({lead.text()}, {lead.seeds} seeds)"
+        text = f"- **{env}**: {ranked[0][1]} leads on maximum average return ({lead.text()}, {lead.seeds} seeds"
+        if lead.at_step is not None and lead.at_step == lead.first_step:
+            text += f"; at its first evaluation, step {lead.at_step:,}"  # before most updates: not learning yet
+        text += ")"
         if len(ranked) > 1:
             second = t["max"][(env, ranked[1][1])]
             text += f", {ranked[0][0] - ranked[1][0]:.1f} ahead of {ranked[1][1]} ({second.text()})"
