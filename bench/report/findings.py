@@ -217,7 +217,9 @@ def published_lines(group: Group) -> list[str]:
     if td3:
         lines += [(f"TD3 on MuJoCo, published in the TD3 paper ({TD3_PAPER}; MuJoCo v1, where ours is v5; as held in "
                   "bench/report/references.py, the leaderboard's normalisation references):"), "",
-                  *_md(["task", "td3 published (TD3 paper, 1e6 steps)", f"td3 ours ({steps} steps)"], td3)]
+                  *_md(["task", "td3 published (TD3 paper, 1e6 steps: max average return, the mean over its 10 "
+                        "trials; its ± is not transcribed)", f"td3 ours ({steps} steps: max over evaluations of the "
+                        "seed mean ± std there, Table I's statistic)"], td3)]
     last = {key: c[:, -1] for key, (_, c) in curves(group.frame).items()} if len(group.frame) else {}
 
     def mean_se(v: np.ndarray | None) -> str:
