@@ -507,10 +507,9 @@ def cmd_findings(args, console: Console) -> int:
     if args.readme:
         writable_dir(str(Path(args.readme).parent) or ".", "--readme")
     plan = findings_plan(args)
-    from bench.run.worker import _safe_url
-
     from bench.run.archive import packed_path
     from bench.run.storage import sqlite_file
+    from bench.run.worker import _safe_url
 
     file = sqlite_file(db)
     packed = packed_path(file).name if file and packed_path(file).exists() else None  # a committed campaign

@@ -234,21 +234,70 @@ def test_one_interval_per_quantity_and_its_exact_mirror():
 
 
 def test_a_verdict_that_changes_with_the_bootstrap_seed_is_flagged_borderline():
-    """The primary CI [0.51, 0.6] confirms "> 0.5"; 5 of the 10 other seeds give [0.49, 0.6] (inconclusive): the
-    row says so, and the claim, whose verdict would then be inconclusive, is flagged too; a stable row is not."""
+    """The primary CI [0.51, 0.6] confirms "> 0.5"; the odd ones of the 10 other seeds give [0.49, 0.6]
+    (inconclusive): the row says 5 of 10; a stable row says nothing; seeds that disagree both ways are each
+    counted. A claim is judged seed by seed: where both of its borderline rows flip it stays inconclusive, where
+    only one does it is confirmed — flipping every borderline row at once would miss that."""
     sel = Selection("x", np.zeros((5, 2)), ["A", "B"])
-    shaky = claims.Estimate(0.55, 0.51, 0.6, [sel, sel], lambda i: (0.49, 0.6) if i % 2 else (0.51, 0.6))
+    odd = lambda i: (0.49, 0.6) if i % 2 else (0.51, 0.6)
+    shaky = claims.Estimate(0.55, 0.51, 0.6, [sel, sel], odd)
     steady = claims.Estimate(0.7, 0.6, 0.8, [sel, sel], lambda i: (0.6 + i / 100, 0.8))
     row, ok = claims._row("P(x > y)", shaky, 0.5, ">"), claims._row("P(x > z)", steady, 0.5, ">")
-    assert (row.verdict, row.flips, row.alternative) == (CONFIRMED, 5, INCONCLUSIVE)
-    assert row.verdict_text == "confirmed (borderline: 5 of 10 other bootstrap seeds give inconclusive)"
-    assert (ok.flips, ok.alternative, ok.verdict_text) == (0, None, CONFIRMED)
+    assert (row.verdict, row.reseeded.count(INCONCLUSIVE)) == (CONFIRMED, 5)
+    assert row.verdict_text == "confirmed (borderline: of 10 other bootstrap seeds, 5 give inconclusive)"
+    assert ok.verdict_text == CONFIRMED and set(ok.reseeded) == {CONFIRMED}
+    both = claims._row("P", claims.Estimate(0.55, 0.45, 0.6, [sel, sel],
+                                            lambda i: [(0.51, 0.6), (0.3, 0.45)][i % 2] if i < 6 else (0.45, 0.6)),
+                       0.5, ">")
+    assert both.verdict_text == ("inconclusive (borderline: of 10 other bootstrap seeds, 3 give not confirmed and "
+                                 "2 confirmed)")
     f = claims.Finding(3, "c", [row, ok], verdict=claims.combine([row.verdict, ok.verdict]))
-    assert f.verdict_text == "confirmed (borderline: inconclusive with other bootstrap seeds)"
-    assert "borderline: 5 of 10" in "\n".join(findings._finding_lines(f))
-    # too few runs: inconclusive by the rule whatever the seed, nothing to flag
-    few = claims.Estimate(0.55, 0.51, 0.6, [Selection("x", np.zeros((3, 2)), ["A", "B"])] * 2, shaky.reseed)
-    assert claims._row("P(x > y)", few, 0.5, ">").flips == 0
+    assert f.verdict_text == "confirmed (borderline: of 10 other bootstrap seeds, 5 give inconclusive)"
+    assert "borderline: of 10 other bootstrap seeds, 5 give" in "\n".join(findings._finding_lines(f))
+    # A flips at odd seeds, B at seeds 1 and 2: seed 1 (both) stays inconclusive, seed 2 (B only) is confirmed
+    b = claims._row("B", claims.Estimate(0.55, 0.49, 0.6, [sel, sel], lambda i: (0.51, 0.6) if i in (1, 2)
+                                         else (0.49, 0.6)), 0.5, ">")
+    g = claims.Finding(1, "c", [row, b], verdict=claims.combine([row.verdict, b.verdict]))
+    assert g.verdict == INCONCLUSIVE and g.reseeded.count(CONFIRMED) == 1
+    assert g.verdict_text == "inconclusive (borderline: of 10 other bootstrap seeds, 1 gives confirmed)"
+    # too few runs: inconclusive by the rule whatever the seed, nothing to flag; an exact-count row keeps its verdict
+    few = claims.Estimate(0.55, 0.51, 0.6, [Selection("x", np.zeros((3, 2)), ["A", "B"])] * 2, odd)
+    assert claims._row("P(x > y)", few, 0.5, ">").reseeded == []
+    exact = claims.Row("FP/BP", None, 0, "=", CONFIRMED)
+    assert claims.Finding(5, "c", [exact, ok], verdict=CONFIRMED).verdict_text == CONFIRMED
+
+
+def test_the_database_line_names_a_packed_copy_beside_it(tmp_path):
+    """findings.md's first line names the packed copy beside the database when there is one (`bench findings`
+    passes it for a SQLite file with `<file>.xz` beside it), and nothing otherwise."""
+    from tests.fixtures import fixture_db
+
+    url = f"sqlite:///{tmp_path / 'overbench.db'}"
+    fixture_db.build(url).close()
+    store = Store(url)
+    report = findings.build(store)
+    store.close()
+    head = lambda text: next(x for x in text.splitlines() if x.startswith("- Database:"))
+    assert head(findings.render(report, url, "overbench.db.xz")).startswith(
+        f"- Database: `{url}` (a packed copy `overbench.db.xz` lies beside it: `bench db pack` writes it")
+    assert head(findings.render(report, url)).startswith(f"- Database: `{url}`; budget")
+    (tmp_path / "overbench.db.xz").touch()
+    assert bench(tmp_path, "findings", "--db", url, "--out", str(tmp_path / "f")).returncode == 0
+    assert "(a packed copy `overbench.db.xz` lies beside it" in (tmp_path / "f" / "findings.md").read_text()
+
+
+def test_the_real_intervals_are_reseeded():
+    """mean_ci's and poi_ci's other seeds resample afresh (another CI) and P(Y > X)'s are the mirrors of P(X > Y)'s."""
+    rng = np.random.default_rng(3)
+    v = pd.DataFrame([(f"{a}{t}{s}", a, t, s, rng.normal(0.2 * i, 1.0)) for i, a in enumerate("xy") for t in "AB"
+                      for s in range(5)], columns=["run_id", "algo", "env", "seed", "value"])
+    m = claims.mean_ci(v, "x", "k")
+    assert m.reseed(1) != (m.lo, m.hi) and m.reseed(1) != m.reseed(2)
+    xy, yx = claims.poi_ci(v, "x", "y", "k"), claims.poi_ci(v, "y", "x", "k")
+    assert any(xy.reseed(i) != (xy.lo, xy.hi) for i in range(1, claims.RESEEDS + 1))  # P is discrete: some tie
+    for i in (1, 2):
+        lo, hi = xy.reseed(i)
+        assert yx.reseed(i) == pytest.approx((1 - hi, 1 - lo), abs=1e-12)
 
 
 def test_claims_without_their_algorithms_say_no_data():
@@ -400,21 +449,6 @@ def test_estimate_is_printed_before_a_grid_and_uses_the_database(campaign):
     assert again.returncode == 0, again.stderr
     # seed 2 of each algorithm: the same config as the finished seeds 0 and 1, so their measured speed counts
     assert "4 run(s) to run" in again.stdout and "based on 4 from finished runs of the same config in the database" in again.stdout, again.stdout
-
-
-@ON_ONE_WORKER
-def test_the_database_line_names_the_packed_copy_beside_it(campaign, tmp_path):
-    """A working copy with its packed copy beside it (a committed campaign) is named as such; without one not."""
-    import shutil
-
-    assert "committed packed as" not in campaign["md"]
-    db = tmp_path / "overbench.db"
-    shutil.copy(campaign["out"] / "overbench.db", db)
-    assert bench(tmp_path, "db", "pack", "--db", f"sqlite:///{db}").returncode == 0
-    r = bench(tmp_path, "findings", "--db", f"sqlite:///{db}", "--out", str(tmp_path / "f"))
-    assert r.returncode == 0, r.stderr
-    line = next(x for x in (tmp_path / "f" / "findings.md").read_text().splitlines() if x.startswith("- Database:"))
-    assert "(the git-ignored working copy; committed packed as `overbench.db.xz` beside it" in line
 
 
 @ON_ONE_WORKER

@@ -93,18 +93,23 @@ class Row:
     direction: str  # ">", "<", "≈" or "≤" (or "=" for exact counts)
     verdict: str
     detail: str = ""
-    flips: int = 0
-    """Of the :data:`RESEEDS` other bootstrap seeds, how many give another verdict (0: stable)."""
-    alternative: str | None = None
-    """The verdict those seeds give most often (None when stable)."""
+    reseeded: list[str] = field(default_factory=list)
+    """The verdict from each of the :data:`RESEEDS` other bootstrap seeds (empty: nothing to resample)."""
 
     @property
     def verdict_text(self) -> str:
         """The verdict, with the stability check's flag when it is borderline."""
-        if not self.flips:
-            return self.verdict
-        give = "gives" if self.flips == 1 else "give"
-        return f"{self.verdict} (borderline: {self.flips} of {RESEEDS} other bootstrap seeds {give} {self.alternative})"
+        return self.verdict + _borderline(self.verdict, self.reseeded)
+
+
+def _borderline(verdict: str, reseeded: list[str]) -> str:
+    """' (borderline: of 10 other bootstrap seeds, 3 give confirmed and 2 not confirmed)', or '' when stable."""
+    others = Counter(v for v in reseeded if v != verdict)
+    if not others:
+        return ""
+    parts = [f"{n} {v}" for v, n in others.most_common()]
+    parts[0] = parts[0].replace(" ", " gives " if others.most_common()[0][1] == 1 else " give ", 1)
+    return f" (borderline: of {len(reseeded)} other bootstrap seeds, {' and '.join(parts)})"
 
 
 @dataclass
@@ -119,17 +124,16 @@ class Finding:
     notes: list[str] = field(default_factory=list)
 
     @property
-    def alternative(self) -> str | None:
-        """The claim's verdict if its borderline rows took their other verdict, where that differs (else None)."""
-        if not any(r.flips for r in self.rows):
-            return None
-        other = combine([r.alternative if r.flips else r.verdict for r in self.rows])
-        return other if other != self.verdict else None
+    def reseeded(self) -> list[str]:
+        """The claim's verdict under each other bootstrap seed: its rows combined seed by seed (a row with
+        nothing to resample keeps its verdict); empty when no row was re-derived."""
+        if not any(r.reseeded for r in self.rows):
+            return []
+        return [combine([r.reseeded[i] if r.reseeded else r.verdict for r in self.rows]) for i in range(RESEEDS)]
 
     @property
     def verdict_text(self) -> str:
-        alt = self.alternative
-        return self.verdict if alt is None else f"{self.verdict} (borderline: {alt} with other bootstrap seeds)"
+        return self.verdict + _borderline(self.verdict, self.reseeded)
 
 
 # -- the rule ------------------------------------------------------------------------------------------
@@ -237,11 +241,8 @@ def _row(what: str, est: Estimate | None, value: float, direction: str, detail: 
     if est is None:
         return Row(what, None, value, direction, NO_DATA, detail)
     row = Row(what, est, value, direction, verdict(est.lo, est.hi, value, direction, est.runs), detail)
-    if est.reseed is not None and est.runs > FEW_CI and not est.degenerate:
-        others = Counter(v for i in range(1, RESEEDS + 1)
-                         if (v := verdict(*est.reseed(i), value, direction, est.runs)) != row.verdict)
-        if others:
-            row.flips, row.alternative = sum(others.values()), others.most_common(1)[0][0]
+    if est.reseed is not None and est.runs > FEW_CI:  # with fewer runs the rule says inconclusive whatever the CI
+        row.reseeded = [verdict(*est.reseed(i), value, direction, est.runs) for i in range(1, RESEEDS + 1)]
     return row
 
 

@@ -217,9 +217,10 @@ def published_lines(group: Group) -> list[str]:
     if td3:
         lines += [(f"TD3 on MuJoCo, published in the TD3 paper ({TD3_PAPER}; MuJoCo v1, where ours is v5; as held in "
                   "bench/report/references.py, the leaderboard's normalisation references):"), "",
-                  *_md(["task", "td3 published (TD3 paper, 1e6 steps: max average return, the mean over its 10 "
-                        "trials; its ± is not transcribed)", f"td3 ours ({steps} steps: max over evaluations of the "
-                        "seed mean ± std there, Table I's statistic)"], td3)]
+                  *_md(["task", ("td3 published (TD3 paper, 1e6 steps: max average return, the mean over its 10 "
+                                 "trials; its ± is not transcribed)"),
+                        (f"td3 ours ({steps} steps: max over evaluations of the seed mean ± std there, Table I's "
+                         "statistic)")], td3)]
     last = {key: c[:, -1] for key, (_, c) in curves(group.frame).items()} if len(group.frame) else {}
 
     def mean_se(v: np.ndarray | None) -> str:
@@ -242,8 +243,8 @@ def render(report: Report, db_label: str, packed: str | None = None) -> str:
     steps = ", ".join(f"{s:,}" for s in h["steps"]) or "–"
     lines = ["# Findings: the paper's claims at this budget", "",
              (f"- Database: `{db_label}`"
-              + (f" (the git-ignored working copy; committed packed as `{packed}` beside it: `make campaign-report` "
-                 "runs `bench db pack` after this report, `bench db unpack` restores it)" if packed else "")
+              + (f" (a packed copy `{packed}` lies beside it: `bench db pack` writes it, `bench db unpack` restores "
+                 "it; a committed campaign keeps only the packed copy in git)" if packed else "")
               + f"; budget: {steps} environment steps per run, "
              f"{', '.join(map(str, h['seeds'])) or 0} scored seed(s) per task × algorithm, {h['runs']} run(s); "
              f"tasks: {', '.join(h['tasks']) or '–'}; algorithms: {', '.join(h['algos']) or '–'}"),

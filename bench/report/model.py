@@ -63,7 +63,7 @@ class Cell:
     at_step: int | None = None
     """Maximum cells: the evaluation step of the maximum (the first evaluation attaining it)."""
     first_step: int | None = None
-    """Maximum cells: the cell's first evaluation step (a maximum there is before most learning)."""
+    """Maximum cells with several evaluations: the first one's step (a maximum there is before most learning)."""
 
     def text(self, bold: bool = False) -> str:
         s = f"{self.mean:.1f} ± {self.std:.1f}"
@@ -116,7 +116,8 @@ def tables(frame: pd.DataFrame, last_k: int = LAST_K, diverged: set[str] | froze
     for key, (steps, c) in curves(frame).items():
         d = len(set(members.get(key, ())) & set(diverged))
         m, s, best = stats.max_of_mean(c)
-        out["max"][key] = Cell(m, s, c.shape[0], d, at_step=int(steps[best]), first_step=int(steps[0]))
+        out["max"][key] = Cell(m, s, c.shape[0], d, at_step=int(steps[best]),
+                               first_step=int(steps[0]) if len(steps) > 1 else None)
         f = stats.final_mean(c, min(last_k, c.shape[1]))
         out["final"][key] = Cell(float(f.mean()), float(f.std()), c.shape[0], d)
         a = stats.auc(c, steps)
