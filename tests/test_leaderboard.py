@@ -138,11 +138,27 @@ def test_cover_picks_the_most_runs_by_hand():
     assert aggregate.cover(counts, list(full)) == (list(full), ["x", "y"])
     counts = {"x": c(full), "y": c(full), "p": {**c(one), "C": 1}, "q": c(one), "r": c(one), "s": c(one)}
     assert aggregate.cover(counts, list(full)) == (list(one), ["p", "q", "r", "s", "x", "y"])
+    # a part in progress: p has 1 run on D, so all four tasks would cut it to 1 run per task; its tasks with
+    # more than 3 runs (A, B, C) keep every algorithm at 5
+    counts = {"x": c(full), "y": c(full), "p": {**c("ABC"), "D": 1}}
+    assert aggregate.cover(counts, list(full)) == (list("ABC"), ["p", "x", "y"])
     # equal runs: the candidate that keeps the baseline
     counts = {"ddpg": c("AB"), "y": c("CD")}
     assert aggregate.cover(counts, list(full), baseline="ddpg") == (["A", "B"], ["ddpg"])
     assert aggregate.cover(counts, list(full)) == (["A", "B"], ["ddpg"])  # else the first task names
     assert aggregate.cover({}, []) == ([], [])
+
+
+def test_a_task_with_one_run_of_a_part_in_progress_is_left_out_and_says_why():
+    """x, y with 5 runs on A, B, C; p with 5 on A, B and 1 on C: the aggregates compare all three on A and B
+    at 5 runs each (not p at 1 run per task) and name C's reason: only 1 scored run of p."""
+    rows = [(f"{a}{t}{s}", a, t, s, step, float(s + step / 1000 + (a == "y")))
+            for a in "xyp" for t in "ABC" for s in range(1 if (a, t) == ("p", "C") else 5) for step in (1, 2)]
+    frame = pd.DataFrame(rows, columns=["run_id", "algo", "env", "seed", "step", "eval_return"])
+    agg = aggregate.aggregates(frame, baseline="x", normalise="minmax", reps=200)
+    assert agg.tasks == ["A", "B"] and sorted(agg.iqm) == ["p", "x", "y"] and not agg.left_out
+    assert agg.skipped["C"].startswith("only 1 of p scored run(s) (left out so that the aggregates compare 3 "
+                                       "algorithms on 2 tasks")
 
 
 def test_an_algorithm_without_a_task_is_left_out_not_the_task(loaded):

@@ -82,13 +82,17 @@ def cover(counts: dict[str, dict[str, int]], tasks: list[str], baseline: str | N
 
     ``counts``: algorithm -> task (of ``tasks``) -> its scored runs there. Every algorithm in an aggregate
     must have runs on every task of it, so a partial campaign forces a choice between tasks and
-    algorithms. Candidates are all of ``tasks`` and each algorithm's own task set; each is scored with
+    algorithms. Candidates are all of ``tasks``, each algorithm's own task set, and each algorithm's tasks with
+    more than ``FEW_CI`` runs (so one seed of a part in progress does not cut that algorithm to one run per
+    task everywhere); each is scored with
     its algorithms cut to their smallest count on it (as :func:`aggregates` cuts them), by the rule of
     :mod:`bench.report.selection`: counts above ``FEW_CI`` first (fewer can only be "not resolved"),
     then the most runs used, then more tasks, then keeping ``baseline``, then the alphabetically first
     task set. Returns ``(tasks, algorithms)``, both sorted; ``([], [])`` without tasks."""
     best = None
-    for cand in [set(tasks), *(set(c) for c in counts.values())]:
+    own = [set(c) for c in counts.values()]
+    enough = [{t for t, n in c.items() if n > FEW_CI} for c in counts.values()]
+    for cand in [set(tasks), *own, *(e for e in enough if e not in own)]:
         algos = sorted(a for a, c in counts.items() if cand and cand <= set(c))
         if not algos:
             continue
@@ -130,7 +134,11 @@ def aggregates(frame: pd.DataFrame, last_k: int = LAST_K, baseline: str = BASELI
     for env in usable:
         if env not in tasks:
             missing = ", ".join(a for a in algos if (env, a) not in finals)
-            agg.skipped[env] = (f"no scored runs of {missing} (left out so that the aggregates compare "
+            few = ", ".join(f"{len(finals[(env, a)])} of {a}" for a in algos  # fewer than it has on the tasks used
+                            if (env, a) in finals and len(finals[(env, a)]) < min(len(finals[(t, a)]) for t in tasks))
+            why = "; ".join(([f"no scored runs of {missing}"] if missing else [])
+                            + ([f"only {few} scored run(s)"] if few else []))
+            agg.skipped[env] = (f"{why} (left out so that the aggregates compare "
                                 f"{len(algos)} algorithms on {len(tasks)} tasks: the most runs, `cover`)")
     for a in every:
         if a not in algos:
