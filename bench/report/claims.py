@@ -107,8 +107,8 @@ def _borderline(verdict: str, reseeded: list[str]) -> str:
     others = Counter(v for v in reseeded if v != verdict)
     if not others:
         return ""
-    parts = [f"{n} {v}" for v, n in others.most_common()]
-    parts[0] = parts[0].replace(" ", " gives " if others.most_common()[0][1] == 1 else " give ", 1)
+    (v, n), *rest = others.most_common()
+    parts = [f"{n} {'gives' if n == 1 else 'give'} {v}", *(f"{m} {w}" for w, m in rest)]
     return f" (borderline: of {len(reseeded)} other bootstrap seeds, {' and '.join(parts)})"
 
 
@@ -190,6 +190,7 @@ def mean_ci(values: pd.DataFrame, algo: str, key: str = "", reps: int = BOOT_REP
     sel = matrix(values, algo)
     if not sel.tasks:
         return None
+
     def ci(i: int = 0) -> tuple[float, float, float]:
         return stats.stratified_bootstrap_ci(sel.values, stats.mean_score, reps=reps, confidence=CONFIDENCE,
                                              rng=_rng("mean", key, algo, reseed=i))
