@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.run import archive
+from bench.run import archive, leases
 from bench.run.storage import Store
 
 
@@ -150,3 +150,19 @@ def test_cli_db_pack_unpack_and_their_bad_input(tmp_path, capsys):
     assert main(["db", "pack", "--out", str(tmp_path / "none")]) == 2
     assert main(["db", "squash"]) == 2
     assert "pack" in capsys.readouterr().err
+
+
+def test_unpack_never_replaces_a_database_a_grid_is_writing_even_forced(tmp_path):
+    db = tmp_path / "overbench.db"
+    archive.pack(_db(tmp_path / "packed.db", runs=3), dest=f"{db}.xz")
+    _db(db, runs=1)
+    with Store(f"sqlite:///{db}") as store:  # a live worker (this process) holds the run
+        assert leases.claim(store, "ddpg__E__s0", leases.new_owner())
+    before = db.read_bytes()
+    for force in (False, True):
+        with pytest.raises(archive.ArchiveError, match=r"being written by a running grid \(1 run\(s\) claimed"):
+            archive.unpack(db, force=force)
+        assert db.read_bytes() == before
+    with Store(f"sqlite:///{db}") as store:  # the same claim, held by a process of this host that is gone
+        store._update_run("ddpg__E__s0", owner=f"{leases.host_id()}:{2 ** 22 + 7}:dead")
+    assert archive.unpack(db)[1].startswith("written") and len(_rows(db)[0]) == 3

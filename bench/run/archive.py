@@ -9,7 +9,9 @@ ignores it.
 Both directions write a temporary file in the target's folder and rename it over the target, so an
 interrupted pack or unpack leaves the old file whole, and neither replaces a file holding runs the
 other lacks unless forced: a working copy with unpacked runs is never overwritten by ``unpack``, a
-newer packed copy (pulled with git) never by ``pack`` of a stale working copy.
+newer packed copy (pulled with git) never by ``pack`` of a stale working copy. A working copy that a
+grid is writing (a run claimed with a heartbeat younger than the lease, :mod:`bench.run.leases`) is never
+replaced, forced or not.
 """
 
 from __future__ import annotations
@@ -20,7 +22,10 @@ import shutil
 import sqlite3
 import tempfile
 from contextlib import closing
+from datetime import datetime, timezone
 from pathlib import Path
+
+from bench.run.leases import LEASE_S, live_owner
 
 SUFFIX = ".xz"
 
@@ -55,6 +60,27 @@ def _progress(db: Path) -> dict[str, str]:
             return dict(c.execute("SELECT id, status FROM runs"))
         except sqlite3.OperationalError:  # no runs table yet
             return {}
+
+
+def _live_claims(db: Path) -> list[tuple[str, float]]:
+    """``(run id, seconds since its heartbeat)`` of the runs in ``db`` that a live process holds: not
+    finished, with an owner whose heartbeat is younger than the lease (:func:`bench.run.leases.live_owner`:
+    a claim of a process that is gone from this host is not live)."""
+    try:
+        with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as c:
+            rows = c.execute("SELECT id, owner, heartbeat FROM runs WHERE owner IS NOT NULL AND heartbeat IS NOT "
+                             "NULL AND status NOT IN ('done', 'failed', 'diverged')").fetchall()
+    except sqlite3.DatabaseError:  # no runs table yet, an older schema without claims, or not a database
+        return []
+    now, live = datetime.now(timezone.utc), []
+    for run_id, owner, beat in rows:
+        try:
+            beat_at = datetime.fromisoformat(beat).replace(tzinfo=timezone.utc)  # stored as naive UTC
+        except (TypeError, ValueError):
+            continue
+        if live_owner({"owner": owner, "heartbeat": beat_at}):
+            live.append((run_id, (now - beat_at).total_seconds()))
+    return sorted(live)
 
 
 def _gained(a: dict[str, str], b: dict[str, str]) -> list[str]:
@@ -135,11 +161,16 @@ def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None,
     copy has every run it has, each at least as far (done stays done). It is left as it is when the
     packed copy has nothing it lacks (up to date, or ahead: its runs are not packed yet), and the two
     having each gained runs the other lacks is an error. ``force`` replaces it in any case. Never
-    replace the database of a grid that is running."""
+    replace the database of a grid that is running: a live claim in ``db_file`` is an error even when forced."""
     dst = Path(db_file)
     src = Path(source) if source is not None else packed_path(dst)
     if not src.is_file():
         raise ArchiveError(f"no packed database at {src} to unpack")
+    if dst.is_file() and (live := _live_claims(dst)):
+        run_id, age = live[0]
+        raise ArchiveError(f"{dst} is being written by a running grid ({len(live)} run(s) claimed, e.g. {run_id}, "
+                           f"heartbeat {age:.0f} s ago): stop it (or wait {LEASE_S:.0f} s after it stops) and unpack "
+                           f"again; --force does not override this")
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = _decompressed(src, dst)
     try:
