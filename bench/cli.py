@@ -480,7 +480,7 @@ def cmd_plot(args, console: Console) -> int:
 
 
 def findings_plan(args):
-    """The --plan-* flags as a :class:`bench.report.findings.Plan`, or None; bad input raises."""
+    """The --plan-* flags as a :class:`bench.report.readme.Plan`, or None; bad input raises."""
     given = [f for f in ("plan_suites", "plan_algos", "plan_seeds") if getattr(args, f) is not None]
     if not given:
         return None
@@ -488,7 +488,7 @@ def findings_plan(args):
         raise BadInput("--plan-suites, --plan-algos and --plan-seeds go together, with --readme")
     import suites
     from algorithms import registry
-    from bench.report.findings import Plan
+    from bench.report.readme import Plan
 
     names = dict.fromkeys(n.strip() for n in args.plan_suites.split(",") if n.strip())
     tasks = list(dict.fromkeys(e for name in names for e in suites.get_suite(name).env_ids))
@@ -499,6 +499,7 @@ def findings_plan(args):
 
 def cmd_findings(args, console: Console) -> int:
     from bench.report import findings
+    from bench.report import readme as results_readme
     from bench.run.storage import Store
 
     db = args.db or default_db(args.out)
@@ -520,7 +521,7 @@ def cmd_findings(args, console: Console) -> int:
     if args.readme:
         readme = Path(args.readme)
         readme.parent.mkdir(parents=True, exist_ok=True)
-        readme.write_text(findings.render_readme(report, readme, Path(args.out), path, plan))
+        readme.write_text(results_readme.render_readme(report, readme, Path(args.out), path, plan))
         written.append(str(readme))
     console.print("written: " + ", ".join(written))
     return 0

@@ -15,9 +15,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.report import claims, findings, stats
-from bench.report.claims import CONFIRMED, INCONCLUSIVE, NO_DATA, NOT_CONFIRMED, combine, verdict
+from bench.report import claims, findings, selection, stats, verdicts
+from bench.report import readme as results_readme
 from bench.report.selection import Selection
+from bench.report.verdicts import CONFIRMED, INCONCLUSIVE, NO_DATA, NOT_CONFIRMED, combine, verdict
 from bench.run import estimate as est
 from bench.run.storage import Store
 from tests.test_cli import bench
@@ -69,24 +70,24 @@ def test_combine(rows, expected):
 def test_difference_ci_by_hand():
     x = np.array([[3.0, 10.0], [3.0, 10.0]])  # constant per task: every resample has the same mean
     y = np.array([[1.0, 4.0], [1.0, 4.0], [1.0, 4.0]])
-    point, lo, hi = claims.difference_ci(x, y, rng=np.random.default_rng(0))
+    point, lo, hi = verdicts.difference_ci(x, y, rng=np.random.default_rng(0))
     assert point == lo == hi == pytest.approx(6.5 - 2.5)
     x = np.array([[0.0], [2.0]])
-    point, lo, hi = claims.difference_ci(x, np.zeros((1, 1)), reps=4000, rng=np.random.default_rng(1))
+    point, lo, hi = verdicts.difference_ci(x, np.zeros((1, 1)), reps=4000, rng=np.random.default_rng(1))
     assert point == 1.0 and lo == 0.0 and hi == 2.0  # resamples of {0, 2}: means 0, 1, 2
 
 
 def test_per_run_thirds_and_matrix_by_hand():
     frame = pd.DataFrame({"run_id": ["a"] * 6 + ["b"] * 3, "algo": "x", "env": ["E"] * 9, "seed": [0] * 6 + [1] * 3,
                           "step": [1, 2, 3, 4, 5, 6, 1, 2, 3], "m": [1, 2, 3, 4, 5, 6, 10, np.nan, 30]})
-    everything = claims.per_run(frame, "m").set_index("run_id")["value"]
+    everything = verdicts.per_run(frame, "m").set_index("run_id")["value"]
     assert everything.to_dict() == {"a": 3.5, "b": 20.0}  # the NaN row is left out
-    assert claims.per_run(frame, "m", "early").set_index("run_id")["value"].to_dict() == {"a": 1.5, "b": 10.0}
-    assert claims.per_run(frame, "m", "late").set_index("run_id")["value"].to_dict() == {"a": 5.5, "b": 30.0}
-    sel = claims.matrix(claims.per_run(frame, "m"), "x")
+    assert verdicts.per_run(frame, "m", "early").set_index("run_id")["value"].to_dict() == {"a": 1.5, "b": 10.0}
+    assert verdicts.per_run(frame, "m", "late").set_index("run_id")["value"].to_dict() == {"a": 5.5, "b": 30.0}
+    sel = selection.matrix(verdicts.per_run(frame, "m"), "x")
     assert sel.values.tolist() == [[3.5], [20.0]] and sel.tasks == ["E"] and sel.seeds == {"E": [0, 1]}
     assert sel.left_out == {}
-    assert claims.per_run(frame, "absent").empty
+    assert verdicts.per_run(frame, "absent").empty
 
 
 def _values(counts: dict[str, dict[str, int]]) -> pd.DataFrame:
@@ -98,11 +99,11 @@ def _values(counts: dict[str, dict[str, int]]) -> pd.DataFrame:
 def test_a_partial_cell_is_left_out_not_cutting_every_task():
     """5 runs on A and B, 2 on C (a cell a partial campaign has not finished): A and B at 5 runs (10 runs covered
     > 3 tasks × 2 = 6), C left out with its 2."""
-    sel = claims.matrix(_values({"x": {"A": 5, "B": 5, "C": 2}}), "x")
+    sel = selection.matrix(_values({"x": {"A": 5, "B": 5, "C": 2}}), "x")
     assert sel.tasks == ["A", "B"] and sel.values.shape == (5, 2) and sel.seeds["B"] == [0, 1, 2, 3, 4]
     assert sel.values[:, 1].tolist() == [100, 101, 102, 103, 104] and sel.left_out == {"C": 2}
     # all counts at most FEW_CI = 3: the most runs covered, 2 × 3 tasks = 6 > 3 × 1
-    assert claims.matrix(_values({"x": {"A": 3, "B": 2, "C": 2}}), "x").tasks == ["A", "B", "C"]
+    assert selection.matrix(_values({"x": {"A": 3, "B": 2, "C": 2}}), "x").tasks == ["A", "B", "C"]
 
 
 @pytest.mark.parametrize("counts, runs, tasks, left_out", [
@@ -114,14 +115,14 @@ def test_a_partial_cell_is_left_out_not_cutting_every_task():
     ({**{t: 6 for t in "ABCDEFG"}, "H": 5}, 6, list("ABCDEFG"), {"H": 5}),  # 42 runs > 40 without a plan
 ])
 def test_run_count_rule_by_hand(counts, runs, tasks, left_out):
-    sel = claims.matrix(_values({"x": counts}), "x")
+    sel = selection.matrix(_values({"x": counts}), "x")
     assert (sel.runs, sel.tasks, sel.left_out) == (runs, tasks, left_out)
     assert all(s == list(range(runs)) for s in sel.seeds.values())
 
 
 def test_planned_runs_cap_the_count():
     """7 tasks × 6 seeds + 1 × 5 with 5 planned: every task at 5 (seeds 0–4), none pushed out by a 6th seed."""
-    sel = claims.matrix(_values({"x": {**{t: 6 for t in "ABCDEFG"}, "H": 5}}), "x", max_runs=5)
+    sel = selection.matrix(_values({"x": {**{t: 6 for t in "ABCDEFG"}, "H": 5}}), "x", max_runs=5)
     assert sel.runs == 5 and sel.tasks == list("ABCDEFGH") and sel.left_out == {}
     assert sel.seeds["A"] == [0, 1, 2, 3, 4] and sel.values[:, 0].tolist() == [0, 1, 2, 3, 4]
 
@@ -130,18 +131,18 @@ def test_a_seed_run_twice_counts_once():
     """Two runs of (x, A, seed 0): one counts (the larger run id), so A has 2 runs, not 3."""
     v = pd.DataFrame({"run_id": ["r0b", "r0a", "r1"], "algo": "x", "env": "A", "seed": [0, 0, 1],
                       "value": [7.0, 5.0, 1.0]})
-    sel = claims.matrix(v, "x")
+    sel = selection.matrix(v, "x")
     assert sel.runs == 2 and sel.values[:, 0].tolist() == [7.0, 1.0] and sel.seeds == {"A": [0, 1]}
 
 
 def test_paired_chooses_both_counts_and_the_tasks_together():
     # y has 1 run on B: (5, 5) on A beats (5, 1) on A, B (1 run per task is too few); C is x's alone
     v = _values({"x": {"A": 5, "B": 5, "C": 2}, "y": {"A": 5, "B": 1}})
-    sx, sy = claims.paired(v, "x", "y")
+    sx, sy = selection.paired(v, "x", "y")
     assert sx.tasks == sy.tasks == ["A"] and sx.values.shape == sy.values.shape == (5, 1)
     assert sx.left_out == {"B": 5, "C": 2} and sy.left_out == {"B": 1, "C": 0}
     # 5 and 4 runs on A and B: both tasks, each side at its own count (5/4), x not cut to y's 4
-    sx, sy = claims.paired(_values({"x": {"A": 5, "B": 5}, "y": {"A": 4, "B": 4}}), "x", "y")
+    sx, sy = selection.paired(_values({"x": {"A": 5, "B": 5}, "y": {"A": 4, "B": 4}}), "x", "y")
     assert (sx.runs, sy.runs, sx.tasks) == (5, 4, ["A", "B"])
 
 
@@ -153,8 +154,8 @@ def test_paired_chooses_both_counts_and_the_tasks_together():
 ])
 def test_paired_does_not_depend_on_the_order(y_counts, tasks, runs):
     v = _values({"x": {"A": 6, "B": 1, "C": 6, "D": 1}, "y": y_counts})
-    sx, sy = claims.paired(v, "x", "y")
-    ty, tx = claims.paired(v, "y", "x")
+    sx, sy = selection.paired(v, "x", "y")
+    ty, tx = selection.paired(v, "y", "x")
     assert sx.tasks == sy.tasks == tx.tasks == ty.tasks == tasks
     assert (sx.runs, sy.runs) == (tx.runs, ty.runs) == runs
     assert sx.values.tolist() == tx.values.tolist() and sy.values.tolist() == ty.values.tolist()
@@ -163,14 +164,14 @@ def test_paired_does_not_depend_on_the_order(y_counts, tasks, runs):
 def test_comparisons_report_the_seeds_of_each_side():
     """poi_ci: x at seeds 0–4, y at 0–2 (5/3 runs) on A, B; the row says so and why it is inconclusive;
     the task only x has is named as left out."""
-    est = claims.poi_ci(_values({"x": {"A": 5, "B": 5, "C": 4}, "y": {"A": 3, "B": 3}}), "x", "y")
+    est = verdicts.poi_ci(_values({"x": {"A": 5, "B": 5, "C": 4}, "y": {"A": 3, "B": 3}}), "x", "y")
     assert [s.seeds for s in est.sides] == [{"A": [0, 1, 2, 3, 4], "B": [0, 1, 2, 3, 4]}, {"A": [0, 1, 2], "B": [0, 1, 2]}]
     assert est.runs == 3 and est.runs_label == "5/3" and est.tasks == ["A", "B"]
     assert findings._seeds(est) == "x 0–4 / y 0–2 on 2 task(s); left out: C (x 4, y 0 runs)"
-    finding = claims.Finding(0, "c", [claims._row("P(x > y)", est, 0.5, ">")])
+    finding = verdicts.Finding(0, "c", [verdicts.check("P(x > y)", est, 0.5, ">")])
     assert "| 5/3 | x 0–4 / y 0–2 on 2 task(s); left out: C (x 4, y 0 runs) | inconclusive (3 run(s) per task: " \
-           "too few) |" in "\n".join(findings._finding_lines(finding))
-    mean = claims.mean_ci(_values({"x": {"A": 5, "B": 5, "C": 3}}), "x")
+           "too few) |" in "\n".join(findings.finding_lines(finding))
+    mean = verdicts.mean_ci(_values({"x": {"A": 5, "B": 5, "C": 3}}), "x")
     assert findings._seeds(mean) == "seeds 0–4 on 2 task(s); left out: C (3 runs)" and mean.runs_label == "5"
 
 
@@ -220,7 +221,7 @@ def test_one_interval_per_quantity_and_its_exact_mirror():
     finals = pd.DataFrame([(f"{a}-{t}-{s}", a, t, s, rng.normal(0.3 * i, 1.0)) for i, a in
                            enumerate(("td3", "mve", "mmddpg-8-avg")) for t in ("A", "B", "C") for s in range(5)],
                           columns=["run_id", "algo", "env", "seed", "value"])
-    xy, yx = claims.poi_ci(finals, "mve", "td3", "final"), claims.poi_ci(finals, "td3", "mve", "final")
+    xy, yx = verdicts.poi_ci(finals, "mve", "td3", "final"), verdicts.poi_ci(finals, "td3", "mve", "final")
     assert 0 < xy.lo < xy.point < xy.hi < 1
     assert (yx.point, yx.lo, yx.hi) == pytest.approx((1 - xy.point, 1 - xy.hi, 1 - xy.lo), abs=1e-12)
     assert [s.algo for s in yx.sides] == ["td3", "mve"]
@@ -240,31 +241,31 @@ def test_a_verdict_that_changes_with_the_bootstrap_seed_is_flagged_borderline():
     only one does it is confirmed — flipping every borderline row at once would miss that."""
     sel = Selection("x", np.zeros((5, 2)), ["A", "B"])
     odd = lambda i: (0.49, 0.6) if i % 2 else (0.51, 0.6)
-    shaky = claims.Estimate(0.55, 0.51, 0.6, [sel, sel], odd)
-    steady = claims.Estimate(0.7, 0.6, 0.8, [sel, sel], lambda i: (0.6 + i / 100, 0.8))
-    row, ok = claims._row("P(x > y)", shaky, 0.5, ">"), claims._row("P(x > z)", steady, 0.5, ">")
+    shaky = verdicts.Estimate(0.55, 0.51, 0.6, [sel, sel], odd)
+    steady = verdicts.Estimate(0.7, 0.6, 0.8, [sel, sel], lambda i: (0.6 + i / 100, 0.8))
+    row, ok = verdicts.check("P(x > y)", shaky, 0.5, ">"), verdicts.check("P(x > z)", steady, 0.5, ">")
     assert (row.verdict, row.reseeded.count(INCONCLUSIVE)) == (CONFIRMED, 5)
     assert row.verdict_text == "confirmed (borderline: of 10 other bootstrap seeds, 5 give inconclusive)"
     assert ok.verdict_text == CONFIRMED and set(ok.reseeded) == {CONFIRMED}
-    both = claims._row("P", claims.Estimate(0.55, 0.45, 0.6, [sel, sel],
+    both = verdicts.check("P", verdicts.Estimate(0.55, 0.45, 0.6, [sel, sel],
                                             lambda i: [(0.51, 0.6), (0.3, 0.45)][i % 2] if i < 6 else (0.45, 0.6)),
                        0.5, ">")
     assert both.verdict_text == ("inconclusive (borderline: of 10 other bootstrap seeds, 3 give not confirmed and "
                                  "2 confirmed)")
-    f = claims.Finding(3, "c", [row, ok], verdict=claims.combine([row.verdict, ok.verdict]))
+    f = verdicts.Finding(3, "c", [row, ok], verdict=verdicts.combine([row.verdict, ok.verdict]))
     assert f.verdict_text == "confirmed (borderline: of 10 other bootstrap seeds, 5 give inconclusive)"
-    assert "borderline: of 10 other bootstrap seeds, 5 give" in "\n".join(findings._finding_lines(f))
+    assert "borderline: of 10 other bootstrap seeds, 5 give" in "\n".join(findings.finding_lines(f))
     # A flips at odd seeds, B at seeds 1 and 2: seed 1 (both) stays inconclusive, seed 2 (B only) is confirmed
-    b = claims._row("B", claims.Estimate(0.55, 0.49, 0.6, [sel, sel], lambda i: (0.51, 0.6) if i in (1, 2)
+    b = verdicts.check("B", verdicts.Estimate(0.55, 0.49, 0.6, [sel, sel], lambda i: (0.51, 0.6) if i in (1, 2)
                                          else (0.49, 0.6)), 0.5, ">")
-    g = claims.Finding(1, "c", [row, b], verdict=claims.combine([row.verdict, b.verdict]))
+    g = verdicts.Finding(1, "c", [row, b], verdict=verdicts.combine([row.verdict, b.verdict]))
     assert g.verdict == INCONCLUSIVE and g.reseeded.count(CONFIRMED) == 1
     assert g.verdict_text == "inconclusive (borderline: of 10 other bootstrap seeds, 1 gives confirmed)"
     # too few runs: inconclusive by the rule whatever the seed, nothing to flag; an exact-count row keeps its verdict
-    few = claims.Estimate(0.55, 0.51, 0.6, [Selection("x", np.zeros((3, 2)), ["A", "B"])] * 2, odd)
-    assert claims._row("P(x > y)", few, 0.5, ">").reseeded == []
-    exact = claims.Row("FP/BP", None, 0, "=", CONFIRMED)
-    assert claims.Finding(5, "c", [exact, ok], verdict=CONFIRMED).verdict_text == CONFIRMED
+    few = verdicts.Estimate(0.55, 0.51, 0.6, [Selection("x", np.zeros((3, 2)), ["A", "B"])] * 2, odd)
+    assert verdicts.check("P(x > y)", few, 0.5, ">").reseeded == []
+    exact = verdicts.Row("FP/BP", None, 0, "=", CONFIRMED)
+    assert verdicts.Finding(5, "c", [exact, ok], verdict=CONFIRMED).verdict_text == CONFIRMED
 
 
 def test_the_database_line_names_a_packed_copy_beside_it(tmp_path):
@@ -291,10 +292,10 @@ def test_the_real_intervals_are_reseeded():
     rng = np.random.default_rng(3)
     v = pd.DataFrame([(f"{a}{t}{s}", a, t, s, rng.normal(0.2 * i, 1.0)) for i, a in enumerate("xy") for t in "AB"
                       for s in range(5)], columns=["run_id", "algo", "env", "seed", "value"])
-    m = claims.mean_ci(v, "x", "k")
+    m = verdicts.mean_ci(v, "x", "k")
     assert m.reseed(1) != (m.lo, m.hi) and m.reseed(1) != m.reseed(2)
-    xy, yx = claims.poi_ci(v, "x", "y", "k"), claims.poi_ci(v, "y", "x", "k")
-    assert any(xy.reseed(i) != (xy.lo, xy.hi) for i in range(1, claims.RESEEDS + 1))  # P is discrete: some tie
+    xy, yx = verdicts.poi_ci(v, "x", "y", "k"), verdicts.poi_ci(v, "y", "x", "k")
+    assert any(xy.reseed(i) != (xy.lo, xy.hi) for i in range(1, verdicts.RESEEDS + 1))  # P is discrete: some tie
     for i in (1, 2):
         lo, hi = xy.reseed(i)
         assert yx.reseed(i) == pytest.approx((1 - hi, 1 - lo), abs=1e-12)
@@ -305,7 +306,7 @@ def test_claims_without_their_algorithms_say_no_data():
     assert claims.claim_returns(empty, ["ddpg"]).verdict == NO_DATA
     assert claims.claim_q_and_bias(pd.DataFrame({"algo": ["ddpg"]}), ["ddpg"]).verdict == NO_DATA
     assert claims.claim_others(pd.DataFrame(), empty, pd.DataFrame(), ["ddpg", "td3"]).verdict == NO_DATA
-    text = "\n".join(findings._finding_lines(claims.claim_returns(empty, ["ddpg"])))
+    text = "\n".join(findings.finding_lines(claims.claim_returns(empty, ["ddpg"])))
     assert "No data at this budget" in text and not re.search(r"\d\.\d", text)
 
 
@@ -539,13 +540,13 @@ def test_readme_counts_the_runs_against_the_plan(campaign):
 def test_plan_lines_by_hand():
     group = findings.Group(label="", setting={}, runs=pd.DataFrame(), frame=pd.DataFrame(),
                            counts={("A", "x"): {"done": 2, "diverged": 1}, ("B", "x"): {"done": 1, "failed": 2}})
-    lines = "\n".join(findings.plan_lines(findings.Plan(tasks=["A", "B"], algos=["x", "y"], seeds=3), group))
+    lines = "\n".join(results_readme.plan_lines(results_readme.Plan(tasks=["A", "B"], algos=["x", "y"], seeds=3), group))
     assert "2 tasks × 2 algorithms × 3 seeds = 12 runs; **4 of them scored**" in lines  # failed runs not scored
     assert "| A | 3/3 | **0/3** |" in lines and "| B | **1/3** | **0/3** |" in lines
     assert "y on 2 task(s); x on B." in lines
     done = findings.Group(label="", setting={}, runs=pd.DataFrame(), frame=pd.DataFrame(),
                           counts={("A", "x"): {"done": 5}})
-    assert "the campaign is complete" in "\n".join(findings.plan_lines(findings.Plan(["A"], ["x"], 5), done))
+    assert "the campaign is complete" in "\n".join(results_readme.plan_lines(results_readme.Plan(["A"], ["x"], 5), done))
 
 
 @pytest.mark.parametrize("args, message", [
@@ -581,7 +582,7 @@ def test_figures_are_matched_to_their_task_by_exact_name(tmp_path):
                  "aggregate_iqm", "extra", "setting-x/learning_curves_Pendulum-v1", "setting-x/Pendulum-v1_instr_bias"):
         (plots / f"{name}.png").write_bytes(b"")
     readme = tmp_path / "r" / "README.md"
-    lines = findings.figure_lines(plots, readme, ["Pendulum-v1", "InvertedPendulum-v1"])
+    lines = results_readme.figure_lines(plots, readme, ["Pendulum-v1", "InvertedPendulum-v1"])
     text = "\n".join(lines)
     pend = next(line for line in lines if line.startswith("| Pendulum-v1 |"))
     inv = next(line for line in lines if line.startswith("| InvertedPendulum-v1 |"))
@@ -596,14 +597,14 @@ def test_figures_are_matched_to_their_task_by_exact_name(tmp_path):
 
 def test_leaderboard_and_notes_links_are_rebased_and_its_figures_left_out(tmp_path):
     out, readme = tmp_path / "results" / "campaign", tmp_path / "results" / "README.md"
-    text = findings.rebase_links("![a](plots/x.png) [b](https://example.org/y) [c](#runs) [d](/abs/z.md)", out,
+    text = results_readme.rebase_links("![a](plots/x.png) [b](https://example.org/y) [c](#runs) [d](/abs/z.md)", out,
                                  readme)
     assert text == "![a](campaign/plots/x.png) [b](https://example.org/y) [c](#runs) [d](/abs/z.md)"
     board = "# overbench leaderboard\n\n- Budget: …\n\n## Summary\n\ns\n\n## Runs\n\nr\n\n## Figures\n\n![f](plots/f.png)\n"
-    body = "\n".join(findings._demote(board))
+    body = "\n".join(results_readme._demote(board))
     assert body.startswith("### Summary") and "### Runs" in body and "Figures" not in body and "Budget" not in body
     two = "# top\n\n- Setting 1: a\n\n# Setting 1: a\n\n- b\n\n## Runs\n\none\n\n# Setting 2: b\n\n## Runs\n\ntwo\n"
-    body = "\n".join(findings._demote(two))
+    body = "\n".join(results_readme._demote(two))
     assert "one" in body and "two" not in body
 
 

@@ -2,24 +2,20 @@
 
 :func:`build` reads the database into the report model (:func:`bench.report.model.load`, the largest
 setting group: the one the leaderboard's first section shows) and computes every claim with
-:mod:`bench.report.claims`; :func:`render` writes ``findings.md``; :func:`render_readme` the skeleton of
-``results/README.md`` (what was run, machine, time taken, leaderboards and figures, findings, published
-numbers). Rendering only: every number comes from the database or, labelled, from the paper.
+:mod:`bench.report.claims`; :func:`render` writes ``findings.md`` (and :mod:`bench.report.readme` the
+``results/README.md`` around it). Rendering only: every number comes from the database or, labelled, from
+the paper.
 """
 
 from __future__ import annotations
 
-import datetime as dt
-import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from bench.report import claims
-from bench.report.claims import Finding
+from bench.report import claims, verdicts
 from bench.report.model import FEW_CI, LAST_K, Group, curves, header, load, tables
 from bench.report.published import (
     LIBRARY_PYBULLET,
@@ -30,19 +26,20 @@ from bench.report.published import (
     TABLE_I_ALGOS,
     table_i,
 )
+from bench.report.verdicts import Finding
 
 RULE = ("Verdict rule: a claim \"X > v\" is **confirmed** when the whole 95% bootstrap CI lies above v, **not "
         "confirmed** when it lies below v, **inconclusive** otherwise or with 3 or fewer runs per task "
         "(a bootstrap of so few runs understates the uncertainty) "
         "(\"<\" mirrors it). \"Comparable\" (≈) is non-inferiority on P(X > Y): not confirmed when the CI lies "
-        f"below 0.5, confirmed when its lower end is ≥ {0.5 - claims.MARGIN:.1f}; \"no significant benefit\" (≤) "
+        f"below 0.5, confirmed when its lower end is ≥ {0.5 - verdicts.MARGIN:.1f}; \"no significant benefit\" (≤) "
         "is non-superiority, its mirror: not confirmed when the CI lies above 0.5, confirmed when its upper end is "
-        f"≤ {0.5 + claims.MARGIN:.1f}. Exact counts (Table II) are "
+        f"≤ {0.5 + verdicts.MARGIN:.1f}. Exact counts (Table II) are "
         "confirmed when every run equals the paper. A claim with several rows is not confirmed if any row is "
         "not, confirmed if all are, else inconclusive. Per-run values are means over the run's evaluations; "
         "CIs are stratified over tasks (2,000 resamples, a fixed seed per quantity: one quantity has one CI "
         "wherever it appears); P(X > Y) is the probability of improvement averaged over tasks. Every verdict is "
-        f"re-derived with {claims.RESEEDS} other bootstrap seeds: one that changes is marked **borderline** "
+        f"re-derived with {verdicts.RESEEDS} other bootstrap seeds: one that changes is marked **borderline** "
         "(its CI end lies within the bootstrap's own noise of v), and so is a claim whose verdict would change "
         "with them.")
 
@@ -110,7 +107,7 @@ def _span(s: list[int]) -> str:
     return f"{s[0]}–{s[-1]}" if len(s) > 2 and s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
 
 
-def _seeds(e: claims.Estimate) -> str:
+def _seeds(e: verdicts.Estimate) -> str:
     """The seeds behind an estimate, per side where the sides differ, and the tasks left out with their run
     counts: ``seeds 0–4 on 4 task(s)``, ``ddpg 0–4 / td3 0–2 on 4 task(s); left out: Ant-v5 (ddpg 3, td3 5 runs)``."""
     def side(seeds: dict[str, list[int]]) -> tuple[str, bool]:
@@ -141,12 +138,12 @@ def _num(x) -> str:
     return f"{x:.3g}" if abs(x) < 1000 else f"{x:,.0f}"
 
 
-def _md(head: list[str], rows: list[list[str]]) -> list[str]:
+def md_table(head: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|",
             *["| " + " | ".join(r) + " |" for r in rows], ""]
 
 
-def _frame_md(df: pd.DataFrame) -> list[str]:
+def _framemd_table(df: pd.DataFrame) -> list[str]:
     """A table; ``x``, ``x_std``, ``x_n`` columns print as one ``mean ± std (n)`` column."""
     if df is None or not len(df):
         return []
@@ -158,10 +155,10 @@ def _frame_md(df: pd.DataFrame) -> list[str]:
             return f"{_num(v)} ± {_num(r[f'{c}_std'])} ({int(r[f'{c}_n'])})"
         return _num(v) if isinstance(v, (float, np.floating)) else str(v)
 
-    return _md(cols, [[cell(r, c) for c in cols] for _, r in df.iterrows()])
+    return md_table(cols, [[cell(r, c) for c in cols] for _, r in df.iterrows()])
 
 
-def _finding_lines(f: Finding, tables: bool | tuple[str, ...] = True) -> list[str]:
+def finding_lines(f: Finding, tables: bool | tuple[str, ...] = True) -> list[str]:
     """A claim's section: verdict, rows, and its tables (all, none, or those named)."""
     lines = [f"## ({f.number}) {f.claim}", "", f"**Verdict: {f.verdict_text}.**", ""]
     if not f.rows and not any(len(t) for t in f.tables.values()):
@@ -176,14 +173,14 @@ def _finding_lines(f: Finding, tables: bool | tuple[str, ...] = True) -> list[st
                              if r.direction != "=" else "paper", "–", "–", r.verdict])
                 continue
             ci = f"{_num(e.point)} [{_num(e.lo)}, {_num(e.hi)}]" + (" (no CI: 1 run per task)" if e.degenerate else "")
-            why = f" ({e.runs} run(s) per task: too few)" if e.runs <= FEW_CI and r.verdict == claims.INCONCLUSIVE else ""
+            why = f" ({e.runs} run(s) per task: too few)" if e.runs <= FEW_CI and r.verdict == verdicts.INCONCLUSIVE else ""
             rows.append([r.what, ci, f"{r.direction} {r.value:g}", e.runs_label, _seeds(e), r.verdict_text + why])
-        lines += _md(["statement", "estimate [95% CI]", "claim", "runs per task", "seeds", "verdict"], rows)
+        lines += md_table(["statement", "estimate [95% CI]", "claim", "runs per task", "seeds", "verdict"], rows)
     for name, table in f.tables.items():
         if not (tables is True or (tables and name in tables)):
             continue
         if len(table):
-            lines += [TABLE_CAPTIONS.get(name, CELL_CAPTION), "", *_frame_md(table)]
+            lines += [TABLE_CAPTIONS.get(name, CELL_CAPTION), "", *_framemd_table(table)]
     lines += [f"- {n}." for n in f.notes] + ([""] if f.notes else [])
     return lines
 
@@ -208,7 +205,7 @@ def published_lines(group: Group) -> list[str]:
                 continue
             rows.append([f"{env} ({label})", algo, f"{pub[0]:.1f} ± {pub[1]:.1f}" if pub else "– (not in the paper)",
                          f"{cell.mean:.1f} ± {cell.std:.1f} ({cell.seeds} seeds)" if cell else "no data at this budget"])
-    lines += _md(["task (paper's row)", "algorithm", "published (paper, 1e6 steps)", f"ours ({steps} steps)"], rows)
+    lines += md_table(["task (paper's row)", "algorithm", "published (paper, 1e6 steps)", f"ours ({steps} steps)"], rows)
     from bench.report.references import PUBLISHED, TD3_PAPER
 
     td3 = [[env, f"{PUBLISHED[env][0]:.2f}", f"{ours[(env, 'td3')].mean:.1f} ± {ours[(env, 'td3')].std:.1f} "
@@ -217,7 +214,7 @@ def published_lines(group: Group) -> list[str]:
     if td3:
         lines += [(f"TD3 on MuJoCo, published in the TD3 paper ({TD3_PAPER}; MuJoCo v1, where ours is v5; as held in "
                   "bench/report/references.py, the leaderboard's normalisation references):"), "",
-                  *_md(["task", ("td3 published (TD3 paper, 1e6 steps: max average return, the mean over its 10 "
+                  *md_table(["task", ("td3 published (TD3 paper, 1e6 steps: max average return, the mean over its 10 "
                                  "trials; its ± is not transcribed)"),
                         (f"td3 ours ({steps} steps: max over evaluations of the seed mean ± std there, Table I's "
                          "statistic)")], td3)]
@@ -232,7 +229,7 @@ def published_lines(group: Group) -> list[str]:
     lines += [(f"TD3, SAC and TQC on the same PyBullet tasks, published by the libraries ({LIBRARY_SOURCE}; their "
                "hyperparameters, not overbench's shared ones). Ours is the same statistic: the mean over seeds of "
                "the last evaluation ± its standard error (std / √seeds):"), "",
-              *_md(["task", "algorithm", "library setting", "published (SB3 / sb3-contrib, 1e6 steps)",
+              *md_table(["task", "algorithm", "library setting", "published (SB3 / sb3-contrib, 1e6 steps)",
                     f"ours ({steps} steps)"], lib)]
     return lines
 
@@ -253,9 +250,9 @@ def render(report: Report, db_label: str, packed: str | None = None) -> str:
              f"- Machine: {', '.join(h['hosts']) or 'unknown'} ({h['versions'].get('machine', 'not recorded')})",
              f"- Generated: {h['date']} by `bench findings` from the run database", "", RULE, "",
              "## Summary", ""]
-    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict_text] for f in report.findings])
+    lines += md_table(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict_text] for f in report.findings])
     for f in report.findings:
-        lines += _finding_lines(f)
+        lines += finding_lines(f)
     lines += published_lines(report.group)
     return "\n".join(lines).rstrip("\n") + "\n"
 
@@ -267,168 +264,3 @@ def write(store, out: str | Path, db_label: str, packed: str | None = None) -> t
     path = out / "findings.md"
     path.write_text(render(report, db_label, packed))
     return path, report
-
-
-# -- results/README.md skeleton -------------------------------------------------------------------------
-def time_taken(runs: pd.DataFrame, run_stats: pd.DataFrame) -> list[str]:
-    """CPU time (Σ of the runs' measured wall time, each on one core) and the calendar span of the runs."""
-    lines = []
-    if len(run_stats) and "wall_s" in run_stats:
-        per = run_stats.groupby("algo")["wall_s"].sum() / 3600
-        lines.append(f"- CPU time: {per.sum():,.2f} CPU-hours over {len(run_stats)} run(s) with stats (Σ of each "
-                     "run's measured wall time; each run trains on one core): "
-                     + ", ".join(f"{a} {v:,.2f}" for a, v in per.items()))
-    started, finished = runs.get("started", pd.Series(dtype=object)).dropna(), \
-        runs.get("finished", pd.Series(dtype=object)).dropna()
-    if len(started) and len(finished):
-        span = (max(finished) - min(started)).total_seconds() / 3600
-        lines.append(f"- Calendar span: {min(started):%Y-%m-%d %H:%M} → {max(finished):%Y-%m-%d %H:%M} UTC "
-                     f"({span:,.1f} h, resumed parts and pauses included)")
-    return lines or ["- No run has finished yet."]
-
-
-@dataclass
-class Plan:
-    """The campaign's planned grid (``bench findings --plan-*``): what the README measures completeness against."""
-
-    tasks: list[str]
-    algos: list[str]
-    seeds: int
-
-
-def plan_lines(plan: Plan, group: Group) -> list[str]:
-    """Planned vs scored runs per task × algorithm, and what of the plan is missing (counts from the DB)."""
-    cells, missing, total, scored = [], {}, 0, 0
-    for env in plan.tasks:
-        row = [env]
-        for algo in plan.algos:
-            c = group.counts.get((env, algo), {})
-            n = int(c.get("done", 0)) + int(c.get("diverged", 0))
-            total, scored = total + plan.seeds, scored + min(n, plan.seeds)
-            row.append(f"{n}/{plan.seeds}" if n >= plan.seeds else f"**{n}/{plan.seeds}**")
-            if n < plan.seeds:
-                missing.setdefault(algo, []).append(env)
-        cells.append(row)
-    lines = [(f"Planned: {len(plan.tasks)} tasks × {len(plan.algos)} algorithms × {plan.seeds} seeds = {total} runs; "
-              f"**{scored} of them scored** (done or diverged) "
-              + ("— the campaign is complete." if scored == total else
-                 "— the campaign is **not complete**; every table, figure and verdict below covers only the runs "
-                 "done. `make campaign` resumes it.")), "",
-             "Scored runs / planned, per task × algorithm (bold: not complete):", "",
-             *_md(["task", *plan.algos], cells)]
-    if missing:
-        lines += ["Not yet run (or not finished): " + "; ".join(
-            f"{a} on {len(e)} task(s)" if len(e) > 1 else f"{a} on {e[0]}" for a, e in missing.items()) + ".", ""]
-    return lines
-
-
-_LINK = re.compile(r"(\]\()([^)\s]+)(\))")
-
-
-def rebase_links(text: str, src: Path, readme: Path) -> str:
-    """Relative markdown link targets of a file in folder ``src`` rewritten to be relative to ``readme``'s
-    folder (URLs, absolute paths and #anchors are left as they are)."""
-    def sub(m: re.Match) -> str:
-        target = m.group(2)
-        if re.match(r"^([a-z][a-z0-9+.-]*:|/|#)", target):
-            return m.group(0)
-        return m.group(1) + Path(os.path.relpath(src / target, readme.parent)).as_posix() + m.group(3)
-
-    return _LINK.sub(sub, text)
-
-
-def _demote(markdown: str) -> list[str]:
-    """A leaderboard file's body, headings one level down: from its first section up to its own figures
-    (the README embeds the figures itself) or the next setting's section."""
-    lines, body = [], False
-    for line in markdown.splitlines():
-        if line.startswith("## "):
-            if body and line.startswith("## Figures"):
-                break
-            body = True
-        elif body and line.startswith("# "):  # the next setting's section
-            break
-        if body:
-            lines.append("#" + line if line.startswith("#") else line)
-    return lines + [""]
-
-
-AGGREGATE_FIGURES = ("aggregate_iqm", "probability_of_improvement")
-TASK_FIGURES = (("learning curves", "learning_curves_{}"), ("return and Q", "{}_instr_return_q"),
-                ("bias vs MC return", "{}_instr_bias"), ("backup gaps", "{}_instr_backup_gaps"),
-                ("expansion", "{}_instr_expansion"))
-"""File stems of the figures `bench plot` draws (bench/report/plots.py, instrument_plots.py); ``{}`` is the
-task id made file-name safe."""
-
-
-def figure_lines(plots: Path, readme: Path, tasks: list[str]) -> list[str]:
-    """The PNGs of one setting's figure folder ``plots`` embedded: the aggregates, one row of images per
-    task (matched by exact file name), then any other PNG there."""
-    from bench.report.plots import safe_name
-
-    if not plots.is_dir():
-        return [f"No figures yet (`bench plot --out {plots}`).", ""]
-    pngs = {p.stem: p for p in sorted(plots.glob("*.png"))}
-
-    def img(stem: str) -> str:
-        return f"![{stem}]({Path(os.path.relpath(pngs[stem], readme.parent)).as_posix()})"
-
-    used = [s for s in AGGREGATE_FIGURES if s in pngs]
-    lines = [line for s in used for line in (img(s), "")]
-    rows = []
-    for t in tasks:
-        stems = [pattern.format(safe_name(t)) for _, pattern in TASK_FIGURES]
-        rows.append([t, *[img(s) if s in pngs else "–" for s in stems]])
-        used += [s for s in stems if s in pngs]
-    if rows:
-        lines += ["Per task (click an image for full size):", "",
-                  *_md(["task", *[title for title, _ in TASK_FIGURES]], rows)]
-    lines += [line for s in pngs if s not in used for line in (img(s), "")]
-    return lines
-
-
-def render_readme(report: Report, readme: Path, out: Path, findings_path: Path, plan: Plan | None = None) -> str:
-    """results/README.md: what was run (against ``plan``), machine, time, the leaderboard and figures embedded,
-    every claim's rows with CIs and seeds, published numbers, and ``out/NOTES.md`` (hand-written) verbatim.
-    Links are relative to ``readme``'s folder."""
-    g, h = report.group, report.header
-    rel = Path(os.path.relpath(out, readme.parent))
-    versions = ", ".join(f"{k} {v}" for k, v in h["versions"].items())
-    status = ", ".join(f"{n} {s}" for s, n in h["status"].items()) or "none"
-    lines = ["# overbench results", "",
-             ("Generated by `bench findings --readme` from the run database; every number below is from it, "
-             "except the paper's, which are labelled."), "", "## What was run", "",
-             (f"- Command: `make campaign` (Makefile; its variables set the budget), database `{rel}/overbench.db`, "
-              f"committed packed as `{rel}/overbench.db.xz` (`make campaign-db` or `bench db unpack --out {rel}` "
-              "restores it)"),
-             f"- Tasks: {', '.join(h['tasks']) or '–'}", f"- Algorithms: {', '.join(h['algos']) or '–'}",
-             (f"- Budget: {', '.join(f'{s:,}' for s in h['steps']) or '–'} environment steps per run, "
-             f"{', '.join(map(str, h['seeds'])) or 0} seed(s) per task × algorithm; {h['runs']} run(s) ({status})"),
-             (f"- Evaluation every {', '.join(f'{e:,}' for e in h['eval_every'] if e) or '–'} steps, "
-             f"{', '.join(str(e) for e in h['episodes'] if e) or '–'} deterministic episode(s) each"),
-             (f"- Settings that differ from the presets: "
-             f"{', '.join(f'{k}={v}' for k, v in g.setting.items()) or 'none'}"), ""]
-    if plan is not None:
-        lines += plan_lines(plan, g)
-    lines += ["## Machine", "", f"- Hosts: {', '.join(h['hosts']) or 'unknown'}",
-              f"- Versions: {versions or 'unknown'}", "", "## Time taken", "",
-              *time_taken(g.runs, report.run_stats), ""]
-    notes = out / "NOTES.md"
-    if notes.is_file():
-        lines += ["## Reading the results (hand-written)", "", rebase_links(notes.read_text().strip(), out, readme), ""]
-    link = Path(os.path.relpath(findings_path, readme.parent)).as_posix()
-    lines += ["## Findings", "", RULE, "",
-              f"The per-task tables behind every row: [{link}]({link}).", ""]
-    lines += _md(["claim", "verdict"], [[f"({f.number}) {f.claim}", f.verdict_text] for f in report.findings])
-    for f in report.findings:
-        lines += ["#" + line if line.startswith("## ") else line for line in _finding_lines(f, tables=README_TABLES)]
-    lines += ["## Leaderboard", "",
-              f"`bench leaderboard` of the same database ([{rel}/leaderboard.md]({rel}/leaderboard.md), CSV beside it):", ""]
-    board = out / "leaderboard.md"
-    lines += (_demote(rebase_links(board.read_text(), out, readme)) if board.is_file()
-              else ["No leaderboard yet (`bench leaderboard`).", ""])
-    plots = out / "plots" if report.groups == 1 else out / "plots" / g.key  # bench.report.plots.group_dir
-    lines += ["## Figures", "", *figure_lines(plots, readme, h["tasks"])]
-    lines += published_lines(g)
-    lines += [f"_Generated {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC._"]
-    return "\n".join(lines) + "\n"
