@@ -10,6 +10,8 @@ import pytest
 from algorithms import registry
 from algorithms.config import Config, ConfigError, apply_overrides
 from bench import cli
+from bench.cli.common import CAMPAIGN_MARKER
+from bench.cli.run import plan_run
 from bench.report import leaderboard, model
 from bench.run import grid
 from bench.run.storage import Store
@@ -91,7 +93,7 @@ def test_unequal_budgets_split_into_settings(store):
 def test_set_renames_the_run_by_its_config(tmp_path, capsys):
     args = cli.build_parser().parse_args(["run", "--envs", "Pendulum-v1", "--algos", "ddpg,mddpg-5", "--out",
                                           str(tmp_path), "--set", "n=3", "mixture=avg"])
-    specs, _ = cli.plan_run(args)
+    specs, _ = plan_run(args)
     assert [s.algo for s in specs] == ["mmddpg-3-avg"]  # both presets became the same algorithm: one run
     assert specs[0].config["algo"] == "mmddpg-3-avg"
     assert "ddpg is mmddpg-3-avg" in capsys.readouterr().err
@@ -175,10 +177,10 @@ def test_db_help_names_the_real_default(capsys):
 def test_the_committed_campaign_folder_refuses_ad_hoc_runs(tmp_path, capsys):
     campaign = tmp_path / "campaign"
     campaign.mkdir()
-    (campaign / cli.CAMPAIGN_MARKER).write_text("make campaign\n")
+    (campaign / CAMPAIGN_MARKER).write_text("make campaign\n")
     code = cli.main(["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--out", str(campaign)])
     assert code == 2 and "committed campaign" in capsys.readouterr().err
-    assert sorted(p.name for p in campaign.iterdir()) == [cli.CAMPAIGN_MARKER]
+    assert sorted(p.name for p in campaign.iterdir()) == [CAMPAIGN_MARKER]
 
 
 def test_the_same_run_under_two_ids_is_counted_once(store):

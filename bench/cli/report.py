@@ -1,0 +1,86 @@
+"""``bench leaderboard``, ``bench plot`` and ``bench findings``: the reading commands (they create no database)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from rich.console import Console
+
+from bench.cli.common import BadInput, default_db, require_db, writable_dir
+
+
+def cmd_leaderboard(args, console: Console) -> int:
+    from bench.report import leaderboard
+    from bench.run.storage import Store
+
+    formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
+    unknown = [f for f in formats if f not in ("md", "csv")]
+    if unknown or not formats:
+        raise BadInput(f"unknown --format {','.join(unknown) or args.format!r} (valid: md, csv)")
+    db = args.db or default_db(args.out)
+    require_db(db)
+    writable_dir(args.out)
+    paths = leaderboard.write(Store(db), args.out, formats, console=console, normalise=args.normalise)
+    console.print("written: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def cmd_plot(args, console: Console) -> int:
+    from bench.report import plots
+    from bench.run.storage import Store
+
+    db = args.db or default_db(os.path.dirname(os.path.normpath(args.out)) or ".")  # results/plots -> results
+    require_db(db)
+    writable_dir(args.out)
+    paths = plots.write(Store(db), args.out, normalise=args.normalise)
+    console.print(f"written: {len(paths)} file(s) in {args.out}")
+    return 0
+
+
+def findings_plan(args):
+    """The --plan-* flags as a :class:`bench.report.readme.Plan`, or None; bad input raises."""
+    given = [f for f in ("plan_suites", "plan_algos", "plan_seeds") if getattr(args, f) is not None]
+    if not given:
+        return None
+    if len(given) < 3 or not args.readme:
+        raise BadInput("--plan-suites, --plan-algos and --plan-seeds go together, with --readme")
+    import suites
+    from algorithms import registry
+    from bench.report.readme import Plan
+
+    names = dict.fromkeys(n.strip() for n in args.plan_suites.split(",") if n.strip())
+    tasks = list(dict.fromkeys(e for name in names for e in suites.get_suite(name).env_ids))
+    if not tasks:
+        raise BadInput(f"--plan-suites {args.plan_suites!r} names no suite (suites: {', '.join(suites.SUITES)})")
+    return Plan(tasks=tasks, algos=[s.id for s in registry.expand(args.plan_algos)], seeds=args.plan_seeds)
+
+
+def cmd_findings(args, console: Console) -> int:
+    from bench.report import findings
+    from bench.report import readme as results_readme
+    from bench.run.storage import Store
+
+    db = args.db or default_db(args.out)
+    require_db(db)
+    writable_dir(args.out)
+    if args.readme:
+        writable_dir(str(Path(args.readme).parent) or ".", "--readme")
+    plan = findings_plan(args)
+    from bench.run.archive import packed_path
+    from bench.run.storage import sqlite_file
+    from bench.run.worker import _safe_url
+
+    file = sqlite_file(db)
+    packed = packed_path(file).name if file and packed_path(file).exists() else None  # a committed campaign
+    path, report = findings.write(Store(db), args.out, _safe_url(db), packed)
+    for f in report.findings:
+        console.print(f"({f.number}) {f.claim}: [bold]{f.verdict_text}[/]", soft_wrap=True)
+    written = [str(path)]
+    if args.readme:
+        readme = Path(args.readme)
+        readme.parent.mkdir(parents=True, exist_ok=True)
+        readme.write_text(results_readme.render_readme(report, readme, Path(args.out), path, plan))
+        written.append(str(readme))
+    console.print("written: " + ", ".join(written))
+    return 0
