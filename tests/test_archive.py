@@ -5,6 +5,7 @@ from __future__ import annotations
 import lzma
 import os
 import sqlite3
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 import pytest
@@ -152,17 +153,28 @@ def test_cli_db_pack_unpack_and_their_bad_input(tmp_path, capsys):
     assert "pack" in capsys.readouterr().err
 
 
-def test_unpack_never_replaces_a_database_a_grid_is_writing_even_forced(tmp_path):
-    db = tmp_path / "overbench.db"
+@pytest.mark.parametrize("folder", ["plain", "odd#dir"])  # a "#" must not cut the file: URI short
+def test_unpack_never_replaces_a_database_a_grid_is_writing_even_forced(tmp_path, folder, capsys):
+    db = tmp_path / folder / "overbench.db"
+    db.parent.mkdir()
     archive.pack(_db(tmp_path / "packed.db", runs=3), dest=f"{db}.xz")
-    _db(db, runs=1)
+    _db(db, runs=2)
     with Store(f"sqlite:///{db}") as store:  # a live worker (this process) holds the run
         assert leases.claim(store, "ddpg__E__s0", leases.new_owner())
+        store.mark_failed("ddpg__E__s1", "boom")  # a failed run being retried is claimed while it reads failed
+        assert leases.claim(store, "ddpg__E__s1", leases.new_owner())
     before = db.read_bytes()
     for force in (False, True):
-        with pytest.raises(archive.ArchiveError, match=r"being written by a running grid \(1 run\(s\) claimed"):
+        with pytest.raises(archive.ArchiveError, match=r"being written by a running grid \(2 run\(s\) claimed"):
             archive.unpack(db, force=force)
         assert db.read_bytes() == before
-    with Store(f"sqlite:///{db}") as store:  # the same claim, held by a process of this host that is gone
-        store._update_run("ddpg__E__s0", owner=f"{leases.host_id()}:{2 ** 22 + 7}:dead")
+    assert main(["db", "unpack", "--force", "--db", f"sqlite:///{db}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "being written" in err and "Traceback" not in err
+    with Store(f"sqlite:///{db}") as store:
+        # a claim of another host whose heartbeat is older than the lease is not live ...
+        store._update_run("ddpg__E__s0", owner="elsewhere/abc-1:123:x",
+                          heartbeat=datetime.now(timezone.utc) - timedelta(seconds=leases.LEASE_S + 5))
+        # ... nor one of a process of this host that is gone, whatever its heartbeat
+        store._update_run("ddpg__E__s1", owner=f"{leases.host_id()}:{2 ** 22 + 7}:dead")
     assert archive.unpack(db)[1].startswith("written") and len(_rows(db)[0]) == 3

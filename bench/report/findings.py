@@ -143,7 +143,7 @@ def md_table(head: list[str], rows: list[list[str]]) -> list[str]:
             *["| " + " | ".join(r) + " |" for r in rows], ""]
 
 
-def _framemd_table(df: pd.DataFrame) -> list[str]:
+def _frame_md(df: pd.DataFrame) -> list[str]:
     """A table; ``x``, ``x_std``, ``x_n`` columns print as one ``mean ± std (n)`` column."""
     if df is None or not len(df):
         return []
@@ -180,7 +180,7 @@ def finding_lines(f: Finding, tables: bool | tuple[str, ...] = True) -> list[str
         if not (tables is True or (tables and name in tables)):
             continue
         if len(table):
-            lines += [TABLE_CAPTIONS.get(name, CELL_CAPTION), "", *_framemd_table(table)]
+            lines += [TABLE_CAPTIONS.get(name, CELL_CAPTION), "", *_frame_md(table)]
     lines += [f"- {n}." for n in f.notes] + ([""] if f.notes else [])
     return lines
 

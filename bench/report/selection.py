@@ -1,4 +1,5 @@
-"""Which runs a claim uses: one run count per algorithm and the tasks that have it (:mod:`bench.report.claims`).
+"""Which runs a claim uses: one run count per algorithm and the tasks that have it (the estimates of
+:mod:`bench.report.verdicts`, for :mod:`bench.report.claims`).
 
 A bootstrap over tasks needs a score matrix ``[runs, tasks]``: one run count ``n`` for every task it uses. A
 partial campaign leaves cells with fewer runs, so :func:`choose` picks the count(s) and the task set by one

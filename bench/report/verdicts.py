@@ -1,4 +1,4 @@
-"""Estimates, intervals and verdicts for the paper's claims: pure functions (:mod:`bench.report.claims`, issue 15).
+"""Estimates, intervals and verdicts, pure functions on frames, for the claims of :mod:`bench.report.claims` (issue 15).
 
 **Per-run scalars.** A run contributes one number per quantity: the mean of that metric over the run's
 evaluations (``early``/``late``: over the first / last third of them). Runs are the unit of the bootstrap.

@@ -9,9 +9,10 @@ ignores it.
 Both directions write a temporary file in the target's folder and rename it over the target, so an
 interrupted pack or unpack leaves the old file whole, and neither replaces a file holding runs the
 other lacks unless forced: a working copy with unpacked runs is never overwritten by ``unpack``, a
-newer packed copy (pulled with git) never by ``pack`` of a stale working copy. A working copy that a
-grid is writing (a run claimed with a heartbeat younger than the lease, :mod:`bench.run.leases`) is never
-replaced, forced or not.
+newer packed copy (pulled with git) never by ``pack`` of a stale working copy. A working copy with a live
+claim (a run a process is training: a heartbeat younger than the lease, :mod:`bench.run.leases`) is never
+replaced, forced or not. The check sees claims, not grids: a ``bench run`` between two runs (or still
+registering its grid) holds none, so stop a grid before unpacking over its database.
 """
 
 from __future__ import annotations
@@ -53,9 +54,14 @@ def _publish(tmp: Path, target: Path) -> None:
     os.replace(tmp, target)
 
 
+def _read_only(db: Path) -> sqlite3.Connection:
+    """``db`` opened read-only (a ``file:`` URI with the path escaped: a ``#`` or ``?`` in it stays a path)."""
+    return sqlite3.connect(Path(db).absolute().as_uri() + "?mode=ro", uri=True)
+
+
 def _progress(db: Path) -> dict[str, str]:
     """run id -> status of every run in the SQLite file ``db`` (none when it has no runs table)."""
-    with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as c:
+    with closing(_read_only(db)) as c:
         try:
             return dict(c.execute("SELECT id, status FROM runs"))
         except sqlite3.OperationalError:  # no runs table yet
@@ -64,14 +70,18 @@ def _progress(db: Path) -> dict[str, str]:
 
 def _live_claims(db: Path) -> list[tuple[str, float]]:
     """``(run id, seconds since its heartbeat)`` of the runs in ``db`` that a live process holds: not
-    finished, with an owner whose heartbeat is younger than the lease (:func:`bench.run.leases.live_owner`:
-    a claim of a process that is gone from this host is not live)."""
+    finished (done or diverged: what :func:`bench.run.leases.claim` refuses; a failed run being retried is
+    claimed while it still reads failed), with an owner whose heartbeat is younger than the lease
+    (:func:`bench.run.leases.live_owner`: a claim of a process that is gone from this host is not live).
+    A database that cannot be read is an error, not "no claims"."""
     try:
-        with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as c:
+        with closing(_read_only(db)) as c:
             rows = c.execute("SELECT id, owner, heartbeat FROM runs WHERE owner IS NOT NULL AND heartbeat IS NOT "
-                             "NULL AND status NOT IN ('done', 'failed', 'diverged')").fetchall()
-    except sqlite3.DatabaseError:  # no runs table yet, an older schema without claims, or not a database
-        return []
+                             "NULL AND status NOT IN ('done', 'diverged')").fetchall()
+    except sqlite3.DatabaseError as e:
+        if "no such table" in str(e) or "no such column" in str(e):  # no runs yet, or a schema without claims
+            return []
+        raise ArchiveError(f"cannot read {db} to check that no grid is writing it: {e}") from None
     now, live = datetime.now(timezone.utc), []
     for run_id, owner, beat in rows:
         try:
@@ -95,7 +105,7 @@ def _decompressed(src: Path, beside: Path) -> Path:
     try:
         with lzma.open(src, "rb") as z, open(tmp, "wb") as f:
             shutil.copyfileobj(z, f, 1 << 20)
-        with closing(sqlite3.connect(f"file:{tmp}?mode=ro", uri=True)) as db:
+        with closing(_read_only(tmp)) as db:
             verdict = db.execute("PRAGMA integrity_check").fetchone()[0]
         if verdict != "ok":
             raise ArchiveError(f"{src} does not hold a whole SQLite database ({verdict})")
@@ -161,7 +171,8 @@ def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None,
     copy has every run it has, each at least as far (done stays done). It is left as it is when the
     packed copy has nothing it lacks (up to date, or ahead: its runs are not packed yet), and the two
     having each gained runs the other lacks is an error. ``force`` replaces it in any case. Never
-    replace the database of a grid that is running: a live claim in ``db_file`` is an error even when forced."""
+    replace the database of a grid that is running: a live claim in ``db_file`` is an error even when forced
+    (a grid between two runs holds none)."""
     dst = Path(db_file)
     src = Path(source) if source is not None else packed_path(dst)
     if not src.is_file():
