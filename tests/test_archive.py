@@ -164,6 +164,9 @@ def test_unpack_never_replaces_a_database_a_grid_is_writing_even_forced(tmp_path
         store.mark_failed("ddpg__E__s1", "boom")  # a failed run being retried is claimed while it reads failed
         assert leases.claim(store, "ddpg__E__s1", leases.new_owner())
     before = db.read_bytes()
+    ahead = tmp_path / f"{folder}-ahead.db.xz"  # nothing to replace: left as it is, no error (reports mid-campaign)
+    archive.pack(_db(tmp_path / f"{folder}-one.db", runs=1), dest=ahead)
+    assert "left as it is" in archive.unpack(db, source=ahead)[1] and db.read_bytes() == before
     for force in (False, True):
         with pytest.raises(archive.ArchiveError, match=r"being written by a running grid \(2 run\(s\) claimed"):
             archive.unpack(db, force=force)

@@ -171,17 +171,13 @@ def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None,
     copy has every run it has, each at least as far (done stays done). It is left as it is when the
     packed copy has nothing it lacks (up to date, or ahead: its runs are not packed yet), and the two
     having each gained runs the other lacks is an error. ``force`` replaces it in any case. Never
-    replace the database of a grid that is running: a live claim in ``db_file`` is an error even when forced
-    (a grid between two runs holds none)."""
+    replace the database of a grid that is running: a replace (forced or not) of a ``db_file`` with a live
+    claim is an error (a grid between two runs holds none); leaving it as it is is not (``make campaign-report``
+    during a campaign)."""
     dst = Path(db_file)
     src = Path(source) if source is not None else packed_path(dst)
     if not src.is_file():
         raise ArchiveError(f"no packed database at {src} to unpack")
-    if dst.is_file() and (live := _live_claims(dst)):
-        run_id, age = live[0]
-        raise ArchiveError(f"{dst} is being written by a running grid ({len(live)} run(s) claimed, e.g. {run_id}, "
-                           f"heartbeat {age:.0f} s ago): stop it (or wait {LEASE_S:.0f} s after it stops) and unpack "
-                           f"again; --force does not override this")
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = _decompressed(src, dst)
     try:
@@ -194,6 +190,11 @@ def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None,
             if not new:
                 return dst, f"{dst} is up to date with {src.name}" + (
                     f" and ahead by {_some(lost)}" if lost else "") + ": left as it is"
+        if dst.is_file() and (live := _live_claims(dst)):  # checked last, just before the replace
+            run_id, age = live[0]
+            raise ArchiveError(f"{dst} is being written by a running grid ({len(live)} run(s) claimed, e.g. "
+                               f"{run_id}, heartbeat {age:.0f} s ago): stop it (or wait {LEASE_S:.0f} s after it "
+                               "stops) and unpack again; --force does not override this")
         for side in ("-wal", "-shm"):  # a stale log of the replaced database must not be replayed onto it
             Path(f"{dst}{side}").unlink(missing_ok=True)
         _publish(tmp, dst)
