@@ -16,6 +16,7 @@ import pytest
 from bench.cli import main
 from bench.run.leases import host_id
 from bench.run.storage import Store
+from bench.tune import storage as tstore
 from bench.tune import study as tune
 from bench.tune.space import BadTuneInput, Space, parse_n
 
@@ -262,17 +263,17 @@ def test_a_dead_owners_trial_is_failed_and_retried_at_once(tmp_path):
     study = tune.load_or_create(plan)
     killed = study.ask({"n": optuna.distributions.IntDistribution(1, 16),
                         "mix": optuna.distributions.CategoricalDistribution(["fixed", "avg"])})
-    study._storage.set_trial_system_attr(killed._trial_id, tune.OWNER_ATTR, f"{host_id()}:{_dead_pid()}")
+    study._storage.set_trial_system_attr(killed._trial_id, tstore.OWNER_ATTR, f"{host_id()}:{_dead_pid()}")
     alive = study.ask()  # a live owner (this process) is left alone
-    study._storage.set_trial_system_attr(alive._trial_id, tune.OWNER_ATTR, tune.this_owner())
+    study._storage.set_trial_system_attr(alive._trial_id, tstore.OWNER_ATTR, tstore.this_owner())
     store = Store(plan.storage)
     made = tune.optimize(plan, tune.load_or_create(plan), store, StubExecutor(store, lambda n, step: n))
     trials = tune.load_or_create(plan).trials
     assert trials[killed.number].state.name == "FAIL" and trials[alive.number].state.name == "RUNNING"
     retried = [t for t in trials if t.system_attrs.get("failed_trial") == killed.number]
     assert len(retried) == 1 and retried[0].params == killed.params and retried[0].state.name == "COMPLETE"
-    assert tune.OWNER_ATTR in retried[0].system_attrs  # its own owner, not the dead one
-    assert retried[0].system_attrs[tune.OWNER_ATTR] == tune.this_owner()
+    assert tstore.OWNER_ATTR in retried[0].system_attrs  # its own owner, not the dead one
+    assert retried[0].system_attrs[tstore.OWNER_ATTR] == tstore.this_owner()
     assert made["STALE"] == 1
 
 
@@ -288,7 +289,7 @@ def test_real_study_sigkill_then_immediate_rerun(tmp_path, capsys):
     deadline = time.time() + 120
     try:
         while time.time() < deadline and proc.poll() is None:
-            if [t for t in _trials(storage, "now") if t.state.name == "RUNNING" and tune.OWNER_ATTR in t.system_attrs
+            if [t for t in _trials(storage, "now") if t.state.name == "RUNNING" and tstore.OWNER_ATTR in t.system_attrs
                     and "mix" in t.params]:
                 break
             time.sleep(0.2)
@@ -316,7 +317,7 @@ def _enqueue_retry(study, params: dict) -> None:
 
     dists = {"n": IntDistribution(1, 16), "mix": CategoricalDistribution(["fixed", "avg"])}
     study.add_trial(optuna.create_trial(state=optuna.trial.TrialState.FAIL, params=params, distributions=dists))
-    assert tune.retry(study, study.trials[-1], 1)
+    assert tstore.retry(study, study.trials[-1], 1)
 
 
 def test_retries_enqueued_before_a_call_are_counted_and_not_left_waiting(tmp_path):
@@ -342,7 +343,7 @@ def test_a_failing_retry_gives_exit_1(tmp_path, monkeypatch, capsys):
     _enqueue_retry(study, {"n": 3, "mix": "avg"})
 
     def failing(self, trial):
-        trial.storage.set_trial_system_attr(trial._trial_id, tune.OWNER_ATTR, tune.this_owner())
+        trial.storage.set_trial_system_attr(trial._trial_id, tstore.OWNER_ATTR, tstore.this_owner())
         raise tune.TrialFailed("a run diverged")
 
     monkeypatch.setattr(tune.Objective, "__call__", failing)

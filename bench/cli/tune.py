@@ -23,6 +23,7 @@ def _tune_plan(args):
     """Validate every input of ``bench tune`` (raise on bad input, write nothing)."""
     import suites
     from bench.run.storage import sqlite_file
+    from bench.tune import storage as tstore
     from bench.tune import study as tune
     from bench.tune.space import Space, parse_family
 
@@ -35,9 +36,9 @@ def _tune_plan(args):
         raise BadInput(f"--seeds {args.seeds}: a trial averages K >= 2 seeds")
     if args.retry_failed < 0:
         raise BadInput("--retry-failed must be >= 0")
-    kind = tune.check_storage(args.storage)
+    kind = tstore.check_storage(args.storage)
     db = args.db or (args.storage if kind in ("sqlite", "postgresql") else default_db(args.out))
-    tune.check_db(db)
+    tstore.check_db(db)
     if sqlite_file(db) == "":
         raise BadInput(f"--db {db}: an in-memory SQLite database cannot be shared by the worker processes")
     writable_dir(args.out)
@@ -74,12 +75,13 @@ def _tune_command(args) -> str:
 
 def _tune(args, console: Console) -> int:
     from bench.tune import report
+    from bench.tune import storage as tstore
     from bench.tune import study as tune
 
     if args.report:
         if not args.study:
             raise BadInput("--report needs --study NAME")
-        tune.check_storage(args.storage)
+        tstore.check_storage(args.storage)
         writable_dir(args.out)
         out_dir = Path(args.out) / "studies" / args.study
         paths = report.write(tune.load_existing(args.study, args.storage), out_dir)

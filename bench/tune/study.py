@@ -1,4 +1,5 @@
-"""A study: storage, sampler and pruner; the objective that runs a trial's seeds; optimize and resume.
+"""A study: sampler and pruner (its storage: :mod:`bench.tune.storage`); the objective that runs a trial's
+seeds; optimize and resume.
 
 A trial's config is the family's preset plus ``--set``, ``--steps``/``--eval-every`` and the trial's fields
 (:meth:`bench.tune.space.Space.suggest`); its runs (seeds 0..K-1) are named by
@@ -27,8 +28,8 @@ from bench.report.model import LAST_K
 from bench.run.grid import RunSpec, machine_description, make_grid
 from bench.tune import DEFAULT_STORAGE, OBJECTIVES, PRUNERS, SAMPLERS  # noqa: F401 (also study's names)
 from bench.tune.space import BadTuneInput, Space, trial_config
+from bench.tune.storage import OWNER_ATTR, fail_dead_owners, journal_path, open_storage, this_owner
 
-RDB_DIALECTS = ("sqlite", "postgresql", "mysql")
 STARTUP_TRIALS = 5
 """Trials before TPE models the space and before the median pruner compares (rl-baselines3-zoo's 5)."""
 
@@ -81,176 +82,7 @@ def base_config(family: str, overrides: list[str], steps: int, eval_every: int) 
     return cfg
 
 
-# -- storage, sampler, pruner -------------------------------------------------------------------------------
-def journal_path(url: str) -> str | None:
-    """The file of a journal storage (``journal:PATH`` or a path ending in ``.log``), else None."""
-    if url.startswith("journal:"):
-        return url[len("journal:"):].removeprefix("//") or None
-    if "://" not in url and url.endswith(".log"):
-        return url
-    return None
-
-
-def check_storage(url: str) -> str:
-    """``"journal"`` or the RDB dialect of ``url``; bad input unless it is one Optuna can use."""
-    if journal_path(url) is not None:
-        return "journal"
-    if url.startswith("journal:"):
-        raise BadTuneInput("--storage journal: needs a file, e.g. journal:results/studies.log")
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
-
-    from bench.run.postgres import resolve
-
-    url = resolve(url)  # postgresql:// → psycopg 3 when psycopg2 is absent
-    try:
-        dialect = make_url(url).get_backend_name()
-    except ArgumentError:
-        dialect = None
-    if dialect not in RDB_DIALECTS:
-        raise BadTuneInput(f"unknown storage scheme in --storage {url!r} (valid: sqlite:///PATH, postgresql://…, "
-                           "mysql://…, journal:PATH or PATH.log for a journal file)")
-    if dialect == "sqlite" and make_url(url).database in (None, "", ":memory:"):
-        raise BadTuneInput(f"--storage {url}: an in-memory study cannot be resumed; give sqlite:///PATH")
-    try:
-        make_url(url).get_dialect().import_dbapi()
-    except ImportError as exc:
-        module = (getattr(exc, "name", None) or "").split(".")[0]
-        package = DRIVER_PACKAGES.get(module, module or "the driver")
-        raise BadTuneInput(f"--storage {url}: the {dialect} driver is not installed (no module {module!r}); "
-                           f"pip install '{package}'") from None
-    except Exception as exc:  # noqa: BLE001 - an unknown driver name (NoSuchModuleError) and the like
-        raise BadTuneInput(f"--storage {url}: {_one_line(exc)}") from None
-    return dialect
-
-
-def check_db(url: str) -> None:
-    """Bad input unless ``url`` is a run database ``bench run``'s store can open (SQLite or PostgreSQL, its
-    driver installed); writes nothing (the storage is only touched once every input is checked)."""
-    from sqlalchemy.engine import make_url
-    from sqlalchemy.exc import ArgumentError
-
-    from bench.run.storage import SUPPORTED_DIALECTS
-
-    try:
-        parsed = make_url(url)
-    except (ArgumentError, ValueError):
-        raise BadTuneInput(f"--db {url!r}: cannot parse the database URL (sqlite:///PATH or postgresql://…)") from None
-    if parsed.get_backend_name() not in SUPPORTED_DIALECTS:
-        raise BadTuneInput(f"--db {url}: unsupported run database {parsed.get_backend_name()!r}; "
-                           "use sqlite:///PATH or postgresql://…")
-    try:
-        parsed.get_dialect().import_dbapi()
-    except ImportError as exc:
-        module = (getattr(exc, "name", None) or "").split(".")[0]
-        raise BadTuneInput(f"--db {url}: the {parsed.get_backend_name()} driver is not installed (no module "
-                           f"{module!r}); pip install '{DRIVER_PACKAGES.get(module, module or 'the driver')}'") from None
-    except Exception as exc:  # noqa: BLE001 - an unknown driver name and the like
-        raise BadTuneInput(f"--db {url}: {_one_line(exc)}") from None
-
-
-DRIVER_PACKAGES = {"psycopg": "psycopg[binary]", "psycopg2": "psycopg2-binary", "MySQLdb": "mysqlclient",
-                   "pymysql": "PyMySQL", "pg8000": "pg8000", "mysql": "mysql-connector-python",
-                   "asyncpg": "asyncpg", "aiomysql": "aiomysql"}
-"""The pip package of each database driver module SQLAlchemy may ask for."""
-
-
-def _one_line(exc: BaseException) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-
-
-def open_storage(url: str, heartbeat: int = 10, retries: int = 0):
-    """An RDB storage with a heartbeat (a dead process's trial is failed after ``3 × heartbeat`` s and,
-    with ``retries`` > 0, re-enqueued with the same parameters), or a journal file storage (no heartbeat)."""
-    import optuna
-    from optuna.storages import JournalStorage, RDBStorage
-    from optuna.storages.journal import JournalFileBackend
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)  # bench tune prints its own lines per trial
-    path = journal_path(url)
-    if path is not None:
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        return JournalStorage(JournalFileBackend(path))
-    from sqlalchemy.engine import make_url
-
-    from bench.run.postgres import resolve
-
-    url = resolve(url)
-    parsed = make_url(url)
-    kwargs = {}
-    if parsed.get_backend_name() == "sqlite":
-        os.makedirs(os.path.dirname(os.path.abspath(parsed.database)), exist_ok=True)
-        kwargs = {"connect_args": {"timeout": 60}}
-    callback = (lambda study, trial: retry(study, trial, retries)) if retries > 0 else None
-    from sqlalchemy.exc import SQLAlchemyError
-
-    with warnings.catch_warnings():  # heartbeat and retry are marked experimental
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        try:
-            return RDBStorage(url, engine_kwargs=kwargs, heartbeat_interval=heartbeat,
-                              grace_period=3 * heartbeat, heartbeat_stale_trial_callback=callback)
-        except ImportError as exc:  # a driver (checked in check_storage; here for direct callers)
-            raise BadTuneInput(f"--storage {url}: the database driver is not installed: {_one_line(exc)}") from None
-        except SQLAlchemyError as exc:  # connection refused, bad credentials, a file that cannot be opened
-            orig = getattr(exc, "orig", None) or exc
-            raise BadTuneInput(f"cannot open --storage {url}: {_one_line(orig)}") from None
-
-
-# -- trial owners: a dead process's trial is failed at once ----------------------------------------------------
-OWNER_ATTR = "owner"
-"""System attr of a running trial: ``host:pid`` of the process that runs it (set when the trial starts)."""
-
-
-def this_owner() -> str:
-    from bench.run.leases import host_id
-
-    return f"{host_id()}:{os.getpid()}"
-
-
-def dead_owner(owner: str | None) -> bool:
-    """True if ``owner`` (``host:pid``) was a process on this host that no longer exists (the same rule
-    as a run's claim, :func:`bench.run.leases.dead_here`)."""
-    from bench.run.leases import dead_here
-
-    return dead_here(owner)
-
-
-def retry(study, trial, max_retry: int) -> bool:
-    """Enqueue a failed ``trial`` again with the same parameters (as Optuna's
-    ``RetryHeartbeatStaleTrialCallback``: ``failed_trial`` and ``retry_history`` system attrs), at most
-    ``max_retry`` times per original trial; the dead owner is not copied. True if enqueued."""
-    import optuna
-
-    attrs = {k: v for k, v in trial.system_attrs.items() if k != OWNER_ATTR}
-    attrs = {"failed_trial": trial.number, **attrs, "retry_history": [*attrs.get("retry_history", []), trial.number]}
-    if max_retry < len(attrs["retry_history"]):
-        return False
-    study.add_trial(optuna.create_trial(state=optuna.trial.TrialState.WAITING, params=trial.params,
-                                        distributions=trial.distributions, user_attrs=trial.user_attrs,
-                                        system_attrs=attrs))
-    return True
-
-
-def fail_dead_owners(study, retries: int = 0) -> list[int]:
-    """Fail every RUNNING trial whose owner is a dead process on this host (at once, without waiting for the
-    heartbeat's grace period) and, with ``retries`` > 0, enqueue it again; the numbers of the failed trials."""
-    from optuna.trial import TrialState
-
-    failed = []
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        if not dead_owner(t.system_attrs.get(OWNER_ATTR)):
-            continue
-        try:
-            if not study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL):
-                continue
-        except RuntimeError:  # finished meanwhile (another process got there first)
-            continue
-        failed.append(t.number)
-        if retries > 0:
-            retry(study, study._storage.get_trial(t._trial_id), retries)
-    return failed
-
-
+# -- sampler, pruner ---------------------------------------------------------------------------------------
 def make_sampler(name: str, space: Space, trials: int, seed: int = 0):
     import optuna
 
