@@ -50,7 +50,7 @@ test: $(TEST_STAMP)
 # The committed campaign (results/campaign/, DESIGN §5): only these targets add runs there. The budget is the
 # variables below: the same steps and settings for every algorithm, CAMPAIGN_SEEDS >= 5, all four tasks of each
 # suite. It runs in parts, one per algorithm group × suite, in CAMPAIGN_GROUPS order (the paper's core comparison
-# first, REDQ last: at 20 updates per step it costs ~50x DDPG per env step). Every part resumes (the run DB keeps
+# first, REDQ last: at 20 updates per step it costs ~20x DDPG's time and ~60x its FLOPs per env step, as measured). Every part resumes (the run DB keeps
 # each finished run; re-running skips them), a failed run does not stop the others, and CAMPAIGN_COMMIT=1
 # regenerates the tables/figures/findings and commits results/ after each part.
 # `make campaign-estimate` prints the CPU-hours and wall time of every part (bench run --estimate) first.
