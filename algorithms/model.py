@@ -27,8 +27,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from algorithms.config import Config
+from algorithms.ensemble import EnsembleMLP, _hooked
 from algorithms.fastmlp import Tape
-from algorithms.networks import EnsembleMLP, _hooked
 from algorithms.optim import FusedAdam
 
 

@@ -19,9 +19,9 @@ from torch import nn
 
 from algorithms.buffer import ReplayBuffer
 from algorithms.config import Config, apply_overrides
+from algorithms.ensemble import EnsembleMLP
 from algorithms.expansion import ModelBasedActorCritic, candidates, imagine, steve_combine
 from algorithms.model import EnsembleModel, RunningNorm, WorldModel
-from algorithms.networks import EnsembleMLP
 from algorithms.registry import MODEL_BASED, parse
 from algorithms.trainer import Trainer
 

@@ -19,9 +19,9 @@ import pytest
 import torch
 
 from algorithms.config import apply_overrides
+from algorithms.ensemble import EnsembleMLP
 from algorithms.fastmlp import mlp_forward, mlp_infer
 from algorithms.learner import ActorCritic
-from algorithms.networks import EnsembleMLP
 from algorithms.optim import FusedAdam
 from algorithms.registry import parse
 from tests.test_learners import GAMMA, episodes, fill_buffer
