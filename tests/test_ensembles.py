@@ -369,3 +369,24 @@ def test_redq_resume_is_exact_and_needs_the_saved_stream():
     state["learner"].pop("critic_rng")  # without the saved stream the subsets after the resume differ
     assert without_sps(first_rows + resume(state)) != without_sps(straight_rows)
 
+
+
+@pytest.mark.parametrize("offset", [0.0, 500.0])
+def test_quantile_huber_loss_at_large_values_ties_and_unsorted_atoms(offset):
+    """The sorted-pieces loss against the textbook pairwise expression in float64: atoms unsorted, far from 0
+    (Q values of a trained critic), and exactly on the piece boundaries z − κ, z, z + κ."""
+    gen = torch.Generator().manual_seed(3)
+    z = offset + torch.randn(2, 6, 5, generator=gen)
+    y = offset + torch.randn(6, 9, generator=gen)
+    y[0, :3] = torch.stack([z[0, 0, 1] - 1.0, z[0, 0, 1], z[1, 0, 2] + 1.0])  # ties with the boundaries
+    z = z.requires_grad_(True)
+    loss = quantile_huber_loss(z, y)
+    z2 = z.detach().double().requires_grad_(True)
+    tau = (torch.arange(5, dtype=torch.float64) + 0.5) / 5
+    delta = y.double()[None, :, None, :] - z2[..., None]
+    huber = torch.where(delta.abs() <= 1.0, 0.5 * delta**2, delta.abs() - 0.5)
+    ref = ((tau[:, None] - (delta.detach() < 0).double()).abs() * huber).mean(dim=(1, 2, 3)).sum()
+    assert loss.item() == pytest.approx(ref.item(), rel=1e-6)
+    (g,) = torch.autograd.grad(loss, z)
+    (g_ref,) = torch.autograd.grad(ref, z2)
+    torch.testing.assert_close(g.double(), g_ref, rtol=1e-5, atol=1e-8)
