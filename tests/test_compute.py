@@ -10,7 +10,9 @@ import torch
 from algorithms.config import apply_overrides
 from algorithms.registry import parse
 from algorithms.trainer import Trainer
-from bench.measure.compute import ComputeInstrument, analytic_table2, compute_columns, count_flops
+from bench.measure.compute import ComputeInstrument, compute_columns
+from bench.measure.flops import count_flops
+from bench.measure.table2 import analytic_table2
 
 ENV = "Pendulum-v1"  # obs 3, act 1
 OBS, ACT, B, H = 3, 1, 16, 32
@@ -54,7 +56,7 @@ def test_counting_flops_does_not_import_torch_dynamo():
     import subprocess
     import sys
 
-    code = ("import sys, torch; from bench.measure.compute import count_flops; "
+    code = ("import sys, torch; from bench.measure.flops import count_flops; "
             "lin = torch.nn.Linear(7, 5); x = torch.randn(11, 7, requires_grad=True); "
             "print(count_flops(lambda: lin(x).sum().backward()), 'torch._dynamo' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)

@@ -53,11 +53,11 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from contextlib import nullcontext
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import torch
-from torch.utils import flop_counter as _flop_counter
-from torch.utils.flop_counter import FlopCounterMode
+
+from bench.measure.flops import SplitFlopCounter, count_flops  # noqa: F401 (count_flops: perf.py imports it here)
 
 PHASES = ("env_step", "action_selection", "window_sampling", "update", "target_computation",
           "critic_update", "actor_update", "target_sync", "model_training", "imagined_rollout",
@@ -79,92 +79,6 @@ if TYPE_CHECKING:
     import pandas as pd
 
 GROUPS = ("critic", "target_critic", "actor", "target_actor", "model")
-
-
-_TORCH_MODE = getattr(_flop_counter, "_FlopCounterMode", None)  # torch >= 2.4 (pyproject's floor)
-_RAW_DISPATCH = getattr(vars(_TORCH_MODE).get("__torch_dispatch__"), "__wrapped__", None) if _TORCH_MODE else None
-
-if _RAW_DISPATCH is not None:
-    class _CountingMode(_TORCH_MODE):
-        """torch's counting dispatch mode (the same ``__torch_dispatch__``: decomposition, skipped ops, counting)
-        minus the lazy ``torch._dynamo.disable`` torch wraps it in so that ``torch.compile`` skips the mode's
-        frames: that wrapper imports ``torch._dynamo`` on the first op dispatched to the mode, 1.5–2.4 s per
-        process on this VM (the campaign's runs, all made before, spent 3.2–4.6 s each on sampling FLOPs, on
-        average per algorithm). Nothing here runs under ``torch.compile``."""
-
-        @classmethod
-        def _should_skip_dynamo(cls) -> bool:
-            return False
-
-        __torch_dispatch__ = _RAW_DISPATCH
-
-
-class SplitFlopCounter(FlopCounterMode):
-    """``FlopCounterMode`` that keeps forward and backward FLOPs apart (``.forward``, ``.backward``).
-
-    An op counts as backward when the autograd engine is executing a graph node while it runs, or when
-    ``in_backward()`` says so (the instrument: inside a network's hand-written ``backprop``).
-    """
-
-    def __init__(self, in_backward: Callable[[], bool] = lambda: False):
-        super().__init__(display=False)
-        self.forward = 0
-        self.backward = 0
-        self.in_backward = in_backward
-
-    def __enter__(self):
-        self.forward = self.backward = 0
-        if _RAW_DISPATCH is None:  # another torch: its own mode, as is
-            return super().__enter__()
-        # no module tracker either (it hooks every module call; the counts here are not per module)
-        self.mode = _CountingMode(self)
-        self.mode.__enter__()
-        return self
-
-    def __exit__(self, *args):
-        if _RAW_DISPATCH is None:
-            return super().__exit__(*args)
-        mode, self.mode = self.mode, None
-        return mode.__exit__(*args)
-
-    def _count_flops(self, func_packet, out, args, kwargs):
-        formula = self.flop_registry.get(func_packet)
-        if formula is not None:
-            flops = formula(*args, **kwargs, out_val=out)
-            if self.in_backward() or torch._C._current_autograd_node() is not None:
-                self.backward += flops
-            else:
-                self.forward += flops
-        return out
-
-
-def count_flops(fn: Callable[[], Any]) -> tuple[int, int]:
-    """(forward FLOPs, backward FLOPs) of ``fn()`` (e.g. a Linear on [B, in]: 2·B·in·out forward)."""
-    with SplitFlopCounter() as counter:
-        fn()
-    return counter.forward, counter.backward
-
-
-def analytic_table2(algo_id: str) -> tuple[int, int] | None:
-    """The paper's Table II (FP, BP) per critic update for a registry id, or None if it has no entry.
-
-    DDPG 1/1, TD3 2/2, MDDPG(n) 1/1, MMDDPG(n) n/1 (the paper states it for the mixture over k = 1..n,
-    i.e. ``avg`` and ``min``; ``avg1``, SAC and remedies on TD3/SAC are not in the table).
-    """
-    from algorithms.registry import parse
-
-    spec = parse(algo_id)
-    if spec.extra:  # a preset with a changed remedy axis (``td3+policy_delay=1``) is not in the paper's table
-        return None
-    if spec.base == "td3" and spec.n == 1 and spec.mixture == "fixed":
-        return 2, 2
-    if spec.base != "ddpg":
-        return None
-    if spec.mixture == "fixed":
-        return 1, 1
-    if spec.mixture in ("avg", "min"):
-        return spec.n, 1
-    return None
 
 
 class ComputeInstrument:
@@ -403,8 +317,8 @@ class ComputeInstrument:
 
     def sampling_cost_s(self) -> float:
         """Extra seconds the sampled calls took over unsampled ones (the FLOP counter's own cost,
-        :class:`_CountingMode` keeps torch's one-time import of ``torch._dynamo``, ~1.5 s, out of it; on a torch
-        without the wrapper it falls back to torch's own mode, import included)."""
+        :class:`bench.measure.flops._CountingMode` keeps torch's one-time import of ``torch._dynamo``, ~1.5 s,
+        out of it; on a torch without the wrapper it falls back to torch's own mode, import included)."""
         extra = 0
         for phase in FLOP_PHASES:
             sampled = self.calls.get(phase, 0) - self.timed.get(phase, 0)

@@ -186,7 +186,7 @@ def run_profile(specs, env_id: str, updates: int, warmup: int, seed: int = 0,
                 on_result: Callable[[ProfileResult], None] | None = None) -> tuple[list[ProfileResult], float]:
     """Profile every spec in turn; measure the matmul peak before and after (the best of both counts,
     so a neighbour briefly loading the core does not lower it). Returns (results, peak FLOP/s)."""
-    from bench.measure.compute import analytic_table2
+    from bench.measure.table2 import analytic_table2
 
     peak = matmul_peak()
     results = []

@@ -79,7 +79,7 @@ def final_returns(frame: pd.DataFrame, last_k: int = LAST_K) -> pd.DataFrame:
 
 def build(store) -> Report:
     """Every claim of the paper on the database's largest setting (reads only; stores nothing)."""
-    from bench.measure.compute import analytic_table2
+    from bench.measure.table2 import analytic_table2
 
     groups = load(store, ensure_random=False)
     g = groups[0]
