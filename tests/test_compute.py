@@ -249,7 +249,8 @@ def test_profile_bad_input_exits_2(argv, tmp_path, capsys):
 
 def test_crossover_sentences_by_hand():
     """MMDDPG(n) = DDPG + (n−1)·x: with DDPG 100, x = 40, TD3 180 it passes TD3 from n = 4 (n = 3 ties)."""
-    from bench.measure.profile import ProfileResult, crossover_sentences
+    from bench.measure.profile_result import ProfileResult
+    from bench.measure.profile_tables import crossover_sentences
 
     def result(algo, critic, total, ms):
         return ProfileResult(algo, None, {"flops_critic_fwd": critic, "flops_critic_bwd": 0.0,

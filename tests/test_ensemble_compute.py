@@ -27,7 +27,8 @@ def test_measured_counts_of_the_ensembles(algo_id, extra, fp, bp):
 
 
 def test_profile_keeps_the_presets_updates_per_step():
-    from bench.measure.profile import profile_config, training_step_ms
+    from bench.measure.profile import profile_config
+    from bench.measure.profile_result import training_step_ms
 
     cfg = profile_config(parse("redq"), updates=200, warmup=100)
     assert (cfg.updates_per_step, cfg.update_every, cfg.total_steps, cfg.start_steps) == (20.0, 1, 110, 100)

@@ -10,8 +10,9 @@ evaluation episode, all under a
 (:func:`matmul_peak`) is measured in the same command, so the FLOP/s an update achieves can be read
 as a fraction of what this core does on a large matmul.
 
-:func:`run_profile` returns one :class:`ProfileResult` per algorithm; :func:`render_markdown` writes
-``results/profile.md`` and :func:`print_tables` prints the same tables with rich.
+:func:`run_profile` returns one :class:`~bench.measure.profile_result.ProfileResult` per algorithm;
+:func:`render_markdown` writes ``results/profile.md`` and :func:`print_tables` prints the same tables
+(:mod:`bench.measure.profile_tables`) with rich.
 """
 
 from __future__ import annotations
@@ -21,85 +22,25 @@ import platform
 import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
+
+from bench.measure.profile_result import ProfileResult
+from bench.measure.profile_tables import (
+    FLOP_HEAD,
+    PROP_HEAD,
+    TABLE2_HEAD,
+    comparison_sentences,
+    crossover_sentences,
+    flop_rows,
+    phase_rows,
+    propagation_rows,
+    table2_rows,
+)
 
 DEFAULT_ALGOS = "ddpg,td3,mddpg-8,mmddpg-8-avg,sac,mve,steve"
 DEFAULT_ENV = "HalfCheetahBulletEnv-v0"
 FLOP_EVERY = 100
 """In a profile run, one update in every FLOP_EVERY runs under the FLOP counter (left out of the timings)."""
-
-PHASE_COLUMNS = ("env_step", "action_selection", "window_sampling", "target_computation", "critic_update",
-                 "actor_update", "target_sync", "model_training", "imagined_rollout", "evaluation")
-
-
-@dataclass
-class ProfileResult:
-    """The measurements of one algorithm (``totals`` is :meth:`ComputeInstrument.totals`)."""
-
-    algo: str
-    paper: tuple[int, int] | None
-    totals: dict[str, float]
-    peak_flops: float
-    """Single-core float32 matmul FLOP/s measured in the same command."""
-    config: dict = field(default_factory=dict)
-
-    @property
-    def fp(self) -> float:
-        return self.totals["fp_per_critic_update"]
-
-    @property
-    def bp(self) -> float:
-        return self.totals["bp_per_critic_update"]
-
-    @property
-    def flops_per_s(self) -> float:
-        ms = self.totals["ms_per_update"]
-        return self.totals["flops_per_update"] / (ms / 1e3) if ms else 0.0
-
-    @property
-    def peak_fraction(self) -> float:
-        return self.flops_per_s / self.peak_flops if self.peak_flops else 0.0
-
-    def phases(self) -> dict[str, float]:
-        """Mean ms per call of every phase that ran."""
-        return {p: self.totals[f"ms_{p}"] for p in PHASE_COLUMNS if f"ms_{p}" in self.totals}
-
-    def to_json(self) -> dict:
-        t = self.totals
-        actor_share = t["actor_updates"] / t["critic_updates"] if t["critic_updates"] else 0.0
-        return {
-            "algo": self.algo,
-            "fp": self.fp,
-            "bp": self.bp,
-            "total": self.fp + self.bp,
-            "paper": None if self.paper is None else {"fp": self.paper[0], "bp": self.paper[1],
-                                                      "total": sum(self.paper)},
-            "network_calls": {"fp": t["fp_calls_per_critic_update"], "bp": t["bp_calls_per_critic_update"],
-                              "all": all_calls_per_update(t)},
-            "flops_per_update": {"critic": t["flops_critic_fwd"] + t["flops_critic_bwd"],
-                                 "actor": (t["flops_actor_fwd"] + t["flops_actor_bwd"]) * actor_share,
-                                 "model": t["flops_model_fwd"] + t["flops_model_bwd"],
-                                 "total": t["flops_per_update"]},
-            "ms_per_update": t["ms_per_update"],
-            "phases": self.phases(),
-            "peak_fraction": self.peak_fraction,
-        }
-
-
-def all_calls_per_update(t: dict[str, float]) -> float:
-    """Every network call (forward and backward) of one update: critic phases + actor phase share."""
-    share = t["actor_updates"] / t["critic_updates"] if t["critic_updates"] else 0.0
-    total = 0.0
-    for name, value in t.items():
-        if not name.startswith("calls_"):
-            continue
-        phase = name[len("calls_"):]
-        if phase.startswith(("target_computation_", "critic_update_", "model_training_", "imagined_rollout_")):
-            total += value
-        elif phase.startswith("actor_update_"):
-            total += value * share
-    return total
 
 
 # -- planning and measuring ------------------------------------------------------------------------
@@ -202,15 +143,7 @@ def run_profile(specs, env_id: str, updates: int, warmup: int, seed: int = 0,
     return results, peak
 
 
-# -- formatting ------------------------------------------------------------------------------------
-def _num(x: float) -> str:
-    return f"{x:g}" if abs(x - round(x)) > 1e-9 else str(round(x))
-
-
-def _flops(x: float) -> str:
-    return f"{x / 1e6:.1f} M" if x else "—"
-
-
+# -- writing -------------------------------------------------------------------------------------
 def cpu_model() -> str:
     try:
         with open("/proc/cpuinfo") as f:
@@ -220,135 +153,6 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def training_step_ms(t: dict[str, float], updates_per_step: float = 1.0) -> float:
-    """ms of one env step with its G updates: env step + action selection + window sampling (one call
-    per step, for all G) + model training (one call per update block = per env step in a profile run)
-    + G × update (which contains the imagined rollout of model-based expansion)."""
-    once = sum(t.get(f"ms_{p}", 0.0) for p in ("env_step", "action_selection", "window_sampling",
-                                                "model_training"))
-    return once + updates_per_step * t.get("ms_update", 0.0)
-
-
-def _per_step(r: ProfileResult) -> float:
-    """G: gradient updates per env step of the profiled config."""
-    return float(r.config.get("updates_per_step", 1.0))
-
-
-TABLE2_HEAD = ["algo", "FP", "BP", "Total", "paper FP", "paper BP", "paper Total", "FP calls", "BP calls"]
-
-
-def table2_rows(results: list[ProfileResult]) -> list[list[str]]:
-    rows = []
-    for r in results:
-        t = r.totals
-        paper = ("—", "—", "—") if r.paper is None else (str(r.paper[0]), str(r.paper[1]), str(sum(r.paper)))
-        rows.append([r.algo, _num(r.fp), _num(r.bp), _num(r.fp + r.bp), *paper,
-                     _num(t["fp_calls_per_critic_update"]), _num(t["bp_calls_per_critic_update"])])
-    return rows
-
-
-PROP_HEAD = ["algo", "target: Q′ FP", "target: μ′/π FP", "critic: Q FP", "critic: Q BP", "actor: μ/π FP",
-             "actor: μ/π BP", "actor: Q FP", "actor: Q BP", "actor upd. / upd.", "calls / upd."]
-
-
-def propagation_rows(results: list[ProfileResult]) -> list[list[str]]:
-    def cell(t, phase, group, kind):
-        logical, calls = t.get(f"prop_{phase}_{group}_{kind}", 0.0), t.get(f"calls_{phase}_{group}_{kind}", 0.0)
-        return f"{_num(logical)} ({_num(calls)})" if calls else "0"
-
-    rows = []
-    for r in results:
-        t = r.totals
-        actor_in_target = "actor" if t.get("calls_target_computation_actor_fwd") else "target_actor"
-        rows.append([r.algo, cell(t, "target_computation", "target_critic", "fwd"),
-                     cell(t, "target_computation", actor_in_target, "fwd"),
-                     cell(t, "critic_update", "critic", "fwd"), cell(t, "critic_update", "critic", "bwd"),
-                     cell(t, "actor_update", "actor", "fwd"), cell(t, "actor_update", "actor", "bwd"),
-                     cell(t, "actor_update", "critic", "fwd"), cell(t, "actor_update", "critic", "bwd"),
-                     _num(t["actor_updates"] / t["critic_updates"]) if t["critic_updates"] else "0",
-                     _num(all_calls_per_update(t))])
-    return rows
-
-
-FLOP_HEAD = ["algo", "critic fwd", "critic bwd", "critic vs DDPG", "actor fwd", "actor bwd", "model",
-             "total / update", "per training step", "ms / update", "GFLOP/s", "of peak"]
-
-
-def flop_rows(results: list[ProfileResult]) -> list[list[str]]:
-    base = next((r for r in results if r.algo == "ddpg"), None)
-    base_critic = (base.totals["flops_critic_fwd"] + base.totals["flops_critic_bwd"]) if base else 0.0
-    rows = []
-    for r in results:
-        t = r.totals
-        critic = t["flops_critic_fwd"] + t["flops_critic_bwd"]
-        model = t["flops_model_fwd"] + t["flops_model_bwd"]
-        rows.append([r.algo, _flops(t["flops_critic_fwd"]), _flops(t["flops_critic_bwd"]),
-                     f"{critic / base_critic:.2f}×" if base_critic else "—",
-                     _flops(t["flops_actor_fwd"]), _flops(t["flops_actor_bwd"]), _flops(model),
-                     _flops(t["flops_per_update"]),
-                     _flops(_per_step(r) * t["flops_per_update"] + t["flops_explore"]),
-                     f"{t['ms_per_update']:.2f}", f"{r.flops_per_s / 1e9:.1f}", f"{100 * r.peak_fraction:.1f} %"])
-    return rows
-
-
-def phase_rows(results: list[ProfileResult]) -> tuple[list[str], list[list[str]]]:
-    used = [p for p in PHASE_COLUMNS if any(f"ms_{p}" in r.totals for r in results)]
-    rows = []
-    for r in results:
-        t = r.totals
-        rows.append([r.algo, *(f"{t[f'ms_{p}']:.3f}" if f"ms_{p}" in t else "—" for p in used),
-                     _num(_per_step(r)), f"{training_step_ms(t, _per_step(r)):.2f}"])
-    return ["algo", *(p.replace("_", " ") for p in used), "updates / step", "training step"], rows
-
-
-def comparison_sentences(results: list[ProfileResult]) -> list[str]:
-    """One generated sentence per algorithm: measured FP/BP/total against the paper's Table II."""
-    out = []
-    for r in results:
-        t = r.totals
-        measured = f"FP {_num(r.fp)}, BP {_num(r.bp)}, total {_num(r.fp + r.bp)}"
-        calls = (f" ({_num(t['fp_calls_per_critic_update'])} target-critic call(s), "
-                 f"{_num(t['bp_calls_per_critic_update'])} critic backward call(s))")
-        if r.paper is None:
-            out.append(f"`{r.algo}`: measured {measured}{calls}; not in the paper's Table II.")
-            continue
-        verdict = "matches" if (r.fp, r.bp) == tuple(float(v) for v in r.paper) else "differs from"
-        out.append(f"`{r.algo}`: measured {measured}{calls}; {verdict} the paper's "
-                   f"{r.paper[0]}/{r.paper[1]}/{sum(r.paper)}.")
-    return out
-
-
-def crossover_sentences(results: list[ProfileResult]) -> list[str]:
-    """The paper's reading of Table II ('MMDDPG(n) costs more than TD3 only when n ≥ 4', counting FP
-    and BP as equally expensive) checked against measured FLOPs, when ddpg, td3 and an MMDDPG(n-avg)
-    with n ≥ 2 were profiled. An extra backup costs what DDPG's target costs (μ′ and Q′ on B more rows)."""
-    by_id = {r.algo: r for r in results}
-    ddpg, td3 = by_id.get("ddpg"), by_id.get("td3")
-    mixes = [r for r in results if r.algo.startswith("mmddpg-") and r.algo.endswith("-avg")]
-    if ddpg is None or td3 is None or not mixes:
-        return []
-    mm = max(mixes, key=lambda r: int(r.algo.split("-")[1]))
-    n = int(mm.algo.split("-")[1])
-    if n < 2:
-        return []
-
-    def critic(r):
-        return r.totals["flops_critic_fwd"] + r.totals["flops_critic_bwd"]
-
-    out = []
-    for label, cost in (("critic update", critic), ("whole update (TD3 updates its actor every other step)",
-                                                     lambda r: r.totals["flops_per_update"])):
-        extra = (cost(mm) - cost(ddpg)) / (n - 1)
-        first = int((cost(td3) - cost(ddpg)) / extra) + 2 if extra > 0 else None
-        out.append(f"By FLOPs per {label}: each backup beyond the first adds {extra / 1e6:.1f} M to DDPG's "
-                   f"{cost(ddpg) / 1e6:.1f} M, TD3 costs {cost(td3) / 1e6:.1f} M, so MMDDPG(n) costs more than "
-                   f"TD3 from n = {first} on (the paper, counting FP = BP: from n = 4).")
-    ms = {r.algo: r.totals["ms_per_update"] for r in (ddpg, td3, mm)}
-    out.append(f"Measured time per update: {mm.algo} {ms[mm.algo]:.2f} ms, td3 {ms['td3']:.2f} ms, "
-               f"ddpg {ms['ddpg']:.2f} ms ({mm.algo} / td3 = {ms[mm.algo] / ms['td3']:.2f}×).")
-    return out
 
 
 def _md_table(head: list[str], rows: list[list[str]]) -> str:

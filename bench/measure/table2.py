@@ -24,4 +24,3 @@ def analytic_table2(algo_id: str) -> tuple[int, int] | None:
     if spec.mixture in ("avg", "min"):
         return spec.n, 1
     return None
-
