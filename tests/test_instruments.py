@@ -22,15 +22,9 @@ from algorithms.config import apply_overrides
 from algorithms.learner import ActorCritic
 from algorithms.registry import parse
 from algorithms.trainer import Trainer
-from bench.measure.instruments import (
-    InstrumentConfig,
-    OverestimationInstrument,
-    Reservoir,
-    bias_state_indices,
-    bias_stats,
-    discounted_returns,
-    mixture_stats,
-)
+from bench.measure.bias import bias_state_indices, bias_stats, discounted_returns
+from bench.measure.instruments import InstrumentConfig, OverestimationInstrument, mixture_stats
+from bench.measure.online_expansion import Reservoir
 from bench.report.instrument_plots import plot_instruments
 
 GAMMA = 0.9

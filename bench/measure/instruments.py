@@ -55,32 +55,30 @@ envs or torch's learning stream is touched. An env that cannot be snapshotted ge
 columns and one warning; the bias needs no snapshot and works everywhere. The reservoir is not part
 of a checkpoint: a resumed run starts an empty one.
 
+The pure parts live beside this hook: :mod:`bench.measure.online_expansion` (item 3) and
+:mod:`bench.measure.bias` (item 4).
+
 ``instr_seconds`` is the wall time spent inside this instrument since the last evaluation.
 """
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from algorithms.buffer import ReplayBuffer, Windows
+from algorithms.buffer import Windows
 from algorithms.trainer import Aggregator
+from bench.measure.bias import bias_state_indices, bias_stats, discounted_returns
+from bench.measure.online_expansion import Entry, Reservoir, online_windows
 
 __all__ = [
     "InstrumentConfig",
     "OverestimationInstrument",
-    "Reservoir",
-    "bias_state_indices",
-    "bias_stats",
-    "discounted_returns",
     "mixture_stats",
-    "online_windows",
 ]
 
 
@@ -124,119 +122,6 @@ def mixture_stats(q_hat_BK: torch.Tensor) -> dict[str, float]:
     gaps = (q[:, :1] - q).mean(dim=0).tolist()
     out.update({f"diag_gap_{k}": gaps[k - 1] for k in range(2, q.shape[1] + 1)})
     return out
-
-
-def discounted_returns(rewards_T: np.ndarray, gamma: float) -> np.ndarray:
-    """G_i = Σ_{j=i}^{T-1} γ^{j−i} r_j [T] (float64): the return of the rest of the episode, cut at its end."""
-    r = np.asarray(rewards_T, dtype=np.float64)
-    g = np.zeros(len(r) + 1)
-    for i in range(len(r) - 1, -1, -1):
-        g[i] = r[i] + gamma * g[i + 1]
-    return g[:-1]
-
-
-def min_tail_steps(length: int, gamma: float, tol: float) -> int:
-    """Steps a truncated G must cover: min(⌈log tol / log γ⌉, length // 2) (the tail rule above)."""
-    need = math.inf if gamma >= 1.0 else math.ceil(math.log(tol) / math.log(gamma))
-    return int(min(need, length // 2))
-
-
-def bias_state_indices(length: int, terminated: bool, count: int, gamma: float, tol: float) -> np.ndarray:
-    """Up to ``count`` evenly spaced state indices of an episode of ``length`` steps.
-
-    Every state if the episode terminated; if it was cut by the time limit, only states whose
-    rest of the episode covers at least :func:`min_tail_steps` steps.
-    """
-    last = length - 1 if terminated else length - max(min_tail_steps(length, gamma, tol), 1)
-    last = max(last, 0)
-    return np.unique(np.linspace(0, last, num=min(count, last + 1)).round().astype(np.int64))
-
-
-def bias_stats(q_M: np.ndarray, g_M: np.ndarray) -> dict[str, float | None]:
-    """Mean and std of Q − G and of (Q − G)/|mean G| over M states; relative ones None if mean G = 0."""
-    q, g = np.asarray(q_M, dtype=np.float64), np.asarray(g_M, dtype=np.float64)
-    d = q - g
-    scale = abs(g.mean())
-    rel = d / scale if scale > 1e-12 else None
-    return {
-        "bias_mean": float(d.mean()),
-        "bias_std": float(d.std()),
-        "bias_rel_mean": None if rel is None else float(rel.mean()),
-        "bias_rel_std": None if rel is None else float(rel.std()),
-        "q_eval_mean": float(q.mean()),
-        "mc_return_mean": float(g.mean()),
-    }
-
-
-@dataclass
-class Entry:
-    """A reservoir item: the transition's step number (its id in the buffer) and s_{t+1}'s snapshot."""
-
-    step: int
-    snap: Any
-
-
-@dataclass
-class Reservoir:
-    """Uniform sample of ``size`` items from a stream (Vitter's algorithm R) with its own RNG."""
-
-    size: int
-    rng: np.random.Generator
-    items: list = field(default_factory=list)
-    seen: int = 0
-
-    def slot(self) -> int | None:
-        """Offer the next stream item: the slot it goes to, or None if it is not kept."""
-        self.seen += 1
-        if len(self.items) < self.size:
-            self.items.append(None)
-            return len(self.items) - 1
-        j = int(self.rng.random() * self.seen)
-        return j if j < self.size else None
-
-
-def online_windows(env, scaler, act_fn, snaps: list, offline: Windows, n: int, gamma: float,
-                   ) -> tuple[Windows, np.ndarray, np.ndarray]:
-    """k-step windows (k = 1..n) with the n−1 steps after (s_t, a_t) re-simulated online.
-
-    For each entry i, ``snaps[i]`` is a snapshot of ``env`` at s_{t+1}; the first transition
-    (s_t, a_t, r_t, s_{t+1}) comes from the replayed ``offline`` windows. From s_{t+1} the
-    deterministic policy ``act_fn`` (obs -> action in [-1, 1]) acts for up to n−1 steps, stopping at
-    termination or truncation. The transitions go into a small :class:`ReplayBuffer`, so the
-    windows follow exactly the buffer's rules (DESIGN §1): a termination zeroes the bootstrap, a
-    truncation keeps it. ``env``'s state afterwards is that of the last rollout (the caller restores).
-
-    Returns (windows [M] for the M entries kept, kept mask [len(snaps)], hit_limit [M]: the rollout
-    stopped at a time limit); an entry is dropped when the restored observation differs from the
-    buffer's s_{t+1} (a bookkeeping guard).
-    """
-    from suites import restore
-
-    buf = ReplayBuffer(max(len(snaps) * n, 1), offline.obs.shape[1], offline.action.shape[1])
-    starts, kept, hit_limit = [], [], []
-    for i, snap in enumerate(snaps):
-        obs = np.asarray(restore(env, snap), dtype=np.float32)
-        if not np.array_equal(obs, offline.next_obs[i, 0]):
-            kept.append(False)
-            continue
-        kept.append(True)
-        starts.append(len(buf))
-        r0 = float(offline.returns[i, 0])
-        buf.add(offline.obs[i], offline.action[i], r0, obs, False, False)
-        ended, truncated = False, False
-        for _ in range(n - 1):
-            action = act_fn(obs)
-            nxt, r, term, trunc, _ = env.step(scaler.to_env(action))
-            buf.add(obs, action, float(r), nxt, bool(term), bool(trunc))
-            if term or trunc:
-                ended, truncated = True, bool(trunc) and not term
-                break
-            obs = np.asarray(nxt, dtype=np.float32)
-        if not ended:
-            buf.mark_truncated()  # the window stops here, bootstrap kept (like the newest transition)
-        hit_limit.append(truncated)
-    windows = buf.windows(np.asarray(starts, dtype=np.int64), n, gamma)
-    return windows, np.asarray(kept, dtype=bool), np.asarray(hit_limit, dtype=bool)
 
 
 # ---------------------------------------------------------------------------------------- the hook
