@@ -46,40 +46,72 @@ def cmd_profile(args, console: Console) -> int:
     return 0
 
 
+def perf_cases(against: str, text: str) -> list[str]:
+    """The cases of ``--cases`` for ``--against`` (bad input, with the valid ones, for an unknown peer or case)."""
+    from bench.measure import perf
+
+    if against not in perf.PEERS:
+        raise BadInput(f"--against {against!r}: unknown peer library (valid: {', '.join(perf.PEERS)})")
+    valid = perf.cases_for(against)
+    cases = list(valid) if text == "all" else [c.strip().lower() for c in text.split(",") if c.strip()]
+    unknown = [c for c in cases if c not in valid]
+    if unknown or not cases:
+        other = [c for c in unknown if c in perf.ALL_CASES]
+        why = f" ({', '.join(other)}: no {against.upper()} counterpart)" if other else ""
+        raise BadInput(f"unknown --cases {','.join(unknown) or text!r} for --against {against}{why} "
+                       f"(valid: {', '.join(valid)}, all)")
+    return cases
+
+
 def cmd_perf(args, console: Console) -> int:
     import json
     import time
 
     import suites
-    from bench.measure import perf
+    from bench.measure import perf, perf_report
     from bench.run.grid import package_versions
+    from bench.run.perf_campaign import campaign_case, campaign_spec
     from bench.run.perf_grid import grid_steps_per_s
 
-    if args.against != "sb3":
-        raise BadInput(f"--against {args.against!r}: only sb3 is supported")
-    cases = list(perf.ALL_CASES) if args.cases == "all" else [c.strip().lower() for c in args.cases.split(",") if c.strip()]
-    unknown = [c for c in cases if c not in perf.ALL_CASES]
-    if unknown or not cases:
-        raise BadInput(f"unknown --cases {','.join(unknown) or args.cases!r} (valid: {', '.join(perf.ALL_CASES)}, all)")
+    cases = perf_cases(args.against, args.cases)
     env_id = suites.resolve_env_id(args.env)
+    if "campaign" in cases:  # the campaign run's config, checked before anything runs
+        from algorithms.config import ConfigError
+
+        try:
+            campaign_spec("ddpg", env_id, args.steps)
+        except ConfigError as exc:
+            raise BadInput(f"--cases campaign --steps {args.steps}: {exc}") from None
     writable_dir(args.out)
-    command = (f"bench perf --against sb3 --steps {args.steps} --reps {args.reps} --warmup {args.warmup} "
+    if args.peer_venv:
+        writable_dir(args.peer_venv, "--peer-venv")
+    command = (f"bench perf --against {args.against} --steps {args.steps} --reps {args.reps} --warmup {args.warmup} "
                f"--cases {args.cases}" + (f" --env {args.env}" if env_id != "HalfCheetahBulletEnv-v0" else ""))
     note = Console(stderr=True) if args.json else console
+    sbx_python = None
+    if args.against == "sbx" and any(c in perf.PEERS["sbx"] for c in cases):
+        from bench.measure.perf_sbx import PeerUnavailable, ensure_venv
+
+        try:
+            sbx_python = ensure_venv(args.peer_venv, log=note.print)
+        except PeerUnavailable as exc:
+            print(f"bench: error: {exc}", file=sys.stderr)
+            return 1
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     rows, peak = perf.run_perf(cases, env_id, args.steps, args.reps, args.warmup, log=note.print,
-                               grid=grid_steps_per_s)
+                               grid=grid_steps_per_s, against=args.against, sbx_python=sbx_python,
+                               campaign=campaign_case)
     wall = time.perf_counter() - t0
     if args.json:
         for row in rows:
             print(json.dumps(row.to_json()))
     else:
-        perf.print_table(rows, console, peak)
+        perf_report.print_table(rows, console, peak)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     path = os.path.join(args.out, "perf.md")
     with open(path, "w") as f:
-        f.write(perf.render_markdown(rows, command=command, env_id=env_id, steps=args.steps, reps=args.reps,
-                                     warmup=args.warmup, peak=peak, wall_s=wall, versions=package_versions(),
-                                     loads=(load0, os.getloadavg()[0])))
+        f.write(perf_report.render_markdown(rows, command=command, env_id=env_id, steps=args.steps, reps=args.reps,
+                                            warmup=args.warmup, peak=peak, wall_s=wall, versions=package_versions(),
+                                            loads=(load0, os.getloadavg()[0]), against=args.against))
     note.print(f"written: {path} ({wall:.0f} s)")
     return 0

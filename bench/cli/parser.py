@@ -102,15 +102,20 @@ def build_parser() -> Parser:
     pr.add_argument("--out", default="results", help="where profile.md goes (default results/)")
     pr.add_argument("--json", action="store_true", help="one JSON object per algorithm on stdout")
 
-    pf = sub.add_parser("perf", help="training throughput against SB3, side by side (issue 10)")
-    pf.add_argument("--against", default="sb3", help="baseline library (only sb3)")
-    pf.add_argument("--steps", type=positive_int("--steps"), default=2000, help="timed env steps per measurement")
+    pf = sub.add_parser("perf", help="training throughput against SB3 or SBX, side by side")
+    pf.add_argument("--against", default="sb3", help="peer library: sb3 (Stable-Baselines3) or sbx (Stable Baselines "
+                                                     "Jax, in its own virtual environment, created on first use)")
+    pf.add_argument("--steps", type=positive_int("--steps"), default=2000,
+                    help="timed env steps per measurement (campaign: the run's steps)")
     pf.add_argument("--reps", type=positive_int("--reps"), default=2, help="interleaved repetitions (median)")
     pf.add_argument("--warmup", type=positive_int("--warmup"), default=1000, help="random steps before timing")
     pf.add_argument("--cases", default="all", help="comma-separated: ddpg, td3, sac, mddpg-8, mmddpg-8-avg, "
-                                                   "mve, steve (cost vs overbench ddpg), limit, grid, memory, or all")
+                                                   "tqc (sbx only), mve, steve (cost vs overbench ddpg), limit, "
+                                                   "grid, memory, campaign, or all")
     pf.add_argument("--env", default="HalfCheetahBulletEnv-v0", help="gymnasium id (default HalfCheetahBulletEnv-v0)")
     pf.add_argument("--out", default="results", help="where perf.md goes (default results/)")
+    pf.add_argument("--peer-venv", help="the SBX virtual environment (default ~/.cache/overbench/sbx-venv; "
+                                        "created there on first use)")
     pf.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
 
     from bench.tune import DEFAULT_STORAGE, OBJECTIVES, PRUNERS, SAMPLERS

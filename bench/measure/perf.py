@@ -1,15 +1,18 @@
-"""``bench perf``: training throughput against Stable-Baselines3, side by side (issue 10).
+"""``bench perf``: training throughput against a peer library (SB3 or SBX), side by side (issue 10).
 
-Every measurement runs in a fresh process with one torch thread (``OMP_NUM_THREADS=1``,
-``torch.set_num_threads(1)``); SB3's side is :mod:`bench.measure.perf_sb3`, overbench's side and the
-limit measurements are :func:`child` here. Jobs are interleaved — repetition r runs every job once
-before repetition r + 1 — and each case reports the median over repetitions, so a neighbour that
-loads the machine for a while slows both sides of a ratio alike.
+Every measurement runs in a fresh process with one thread (``OMP_NUM_THREADS=1``, ``torch.set_num_threads(1)``;
+SBX: JAX on the CPU with one XLA thread); SB3's side is :mod:`bench.measure.perf_sb3`, SBX's
+:mod:`bench.measure.perf_sbx` (in its own virtual environment), overbench's side and the limit measurements
+are :func:`child` here. Jobs are interleaved — repetition r runs every job once before repetition r + 1 — and
+each case reports the median over repetitions, so a neighbour that loads the machine for a while slows both
+sides of a ratio alike.
 
-Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory and cost: ≤ target)::
+Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory, cost and campaign: ≤ target)::
 
-    <algo> / <algo>@update_every=1   env steps/s after the random start phase, vs SB3 (target 2.0;
-                                     mmddpg-8-avg 1.2; mddpg-8 and mmddpg-8-avg vs SB3 DDPG n_steps=8)
+    <algo> / <algo>@update_every=1   env steps/s after the random start phase, vs the peer (:data:`PEERS`:
+                                     SB3 at train_freq 1 for both rows, target 2.0, mmddpg-8-avg 1.2;
+                                     SBX at train_freq = update_every, 50 and 1, JIT warm-up untimed,
+                                     target 1.0, mmddpg-8-avg 0.6; n-step cases vs the peer's DDPG n_steps=8)
     ddpg update / td3 update         FLOP/s of learner.update on pre-drawn batches ÷ the single-core
                                      matmul peak measured in the same process (target 0.6)
     acting                           learner.explore calls/s ÷ 20 000/s (= 0.05 ms each; target 1.0)
@@ -18,6 +21,8 @@ Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory a
     memory                           bytes of a 1e6-transition AntBulletEnv-v0 buffer ÷ the bytes of
                                      each obs, action, reward and flag once (target ≤ 1.1)
     mve cost / steve cost            time per training env step ÷ overbench ddpg's (targets ≤ 3, ≤ 4)
+    campaign                         one campaign-shaped run (:mod:`bench.run.perf_campaign`): the share of
+                                     its wall time outside updates, env steps and evaluation episodes (≤ 0.05)
 """
 
 from __future__ import annotations
@@ -30,16 +35,43 @@ import subprocess
 import sys
 import time
 
-THROUGHPUT = {  # overbench id -> (SB3 algo, SB3 n_steps, target)
-    "ddpg": ("ddpg", 1, 2.0), "td3": ("td3", 1, 2.0), "sac": ("sac", 1, 2.0),
-    "mddpg-8": ("ddpg", 8, 2.0), "mmddpg-8-avg": ("ddpg", 8, 1.2),
+
+@dataclasses.dataclass(frozen=True)
+class Peer:
+    """One throughput case against a peer library: overbench runs ``ours``, the peer ``algo`` with ``n_steps``."""
+
+    ours: str
+    algo: str
+    n_steps: int
+    target: float
+
+
+PEERS: dict[str, dict[str, Peer]] = {
+    "sb3": {"ddpg": Peer("ddpg", "ddpg", 1, 2.0), "td3": Peer("td3", "td3", 1, 2.0), "sac": Peer("sac", "sac", 1, 2.0),
+            "mddpg-8": Peer("mddpg-8", "ddpg", 8, 2.0), "mmddpg-8-avg": Peer("mmddpg-8-avg", "ddpg", 8, 1.2)},
+    # SBX's TQC has two critics (fixed in its code): overbench's side runs its TQC with two as well
+    "sbx": {"ddpg": Peer("ddpg", "ddpg", 1, 1.0), "td3": Peer("td3", "td3", 1, 1.0), "sac": Peer("sac", "sac", 1, 1.0),
+            "tqc": Peer("tqc+critics=2", "tqc", 1, 1.0), "mddpg-8": Peer("mddpg-8", "ddpg", 8, 1.0),
+            "mmddpg-8-avg": Peer("mmddpg-8-avg", "ddpg", 8, 0.6)},
 }
+"""``--against`` → case → :class:`Peer`. SB3 is timed at ``train_freq=1`` only (its updates cost the same in
+any block size); SBX at ``train_freq`` = overbench's ``update_every`` (50, then 1), since SBX runs a block of
+updates as one compiled loop."""
+PEER_NAMES = {"sb3": "Stable-Baselines3", "sbx": "SBX (Stable Baselines Jax)"}
 COST = {"mve": 3.0, "steve": 4.0}
 """Model-based expansion (issue 11): time per training env step ÷ overbench ddpg's, measured side by side
 (env steps/s of ddpg ÷ of the case; met = ratio ≤ target). Model targets are on from the first update."""
-GROUPS = ("limit", "grid", "memory")
-ALL_CASES = (*THROUGHPUT, *COST, *GROUPS)
+CAMPAIGN_TARGET = 0.05
+"""Everything besides updates, env steps and evaluation episodes: at most this share of a campaign run's wall."""
+GROUPS = ("limit", "grid", "memory", "campaign")
+ALL_CASES = tuple(dict.fromkeys(c for peer in PEERS.values() for c in peer)) + (*COST, *GROUPS)
 DEFAULT_ENV = "HalfCheetahBulletEnv-v0"
+SBX_MODULE = "bench.measure.perf_sbx"
+
+
+def cases_for(against: str) -> tuple[str, ...]:
+    """The cases ``--against`` accepts: its peer's throughput cases and every case without a peer."""
+    return (*PEERS[against], *COST, *GROUPS)
 
 
 # -- children: one measurement per fresh process ---------------------------------------------------
@@ -202,6 +234,8 @@ class Case:
     ratio: float
     target: float
     lower_is_better: bool = False
+    detail: dict | None = None
+    """The campaign case's breakdown (seconds per part, :mod:`bench.run.perf_campaign`)."""
 
     @property
     def met(self) -> bool:
@@ -209,26 +243,69 @@ class Case:
 
     def to_json(self) -> dict:
         keys = ("case", "ours_steps_per_s", "baseline", "baseline_steps_per_s", "ratio", "target")
-        return {**{k: getattr(self, k) for k in keys}, "met": self.met}
+        out = {**{k: getattr(self, k) for k in keys}, "met": self.met}
+        return out if self.detail is None else {**out, "breakdown": self.detail}
+
+
+@dataclasses.dataclass(frozen=True)
+class Pair:
+    """One throughput row: overbench's job ``ours`` against the peer's job ``base`` (names in the job table)."""
+
+    case: str
+    ours: str
+    base: str
+    label: str
+    target: float
+
+
+def peer_jobs(against: str, cases: list[str], env_id: str, steps: int,
+              warmup: int) -> tuple[dict[str, tuple[str, dict]], list[Pair]]:
+    """The throughput jobs of ``cases`` against ``against`` (name → (module, job)) and the rows they pair into.
+
+    Every case gives two rows: overbench at its preset's ``update_every`` and at 1. SB3's side is one job at
+    ``train_freq=1`` for both; SBX's side runs at the same ``train_freq`` as the overbench row."""
+    from algorithms.registry import parse
+
+    jobs: dict[str, tuple[str, dict]] = {}
+    pairs: list[Pair] = []
+    for case in (c for c in cases if c in PEERS[against]):
+        p = PEERS[against][case]
+        hp = None
+        for ue, suffix in ((None, ""), (1, "@update_every=1")):
+            peer_ue = 1 if against == "sb3" else (ue or parse(p.ours).config().update_every)
+            base = f"{against} {p.algo} n_steps={p.n_steps} train_freq={peer_ue}"
+            label = (f"{against.upper()} {p.algo.upper()}" + (f" train_freq={peer_ue}" if against == "sbx" else "")
+                     + (f" n_steps={p.n_steps}" if p.n_steps > 1 else ""))
+            job = {"algo": p.algo, "env_id": env_id, "steps": steps, "warmup": warmup, "n_steps": p.n_steps}
+            if against == "sb3":
+                jobs[base] = ("bench.measure.perf_sb3", job)
+            else:
+                from bench.measure.perf_sbx import preset_hparams
+
+                hp = hp or preset_hparams(p.ours)
+                jobs[base] = (SBX_MODULE, {**job, "update_every": peer_ue, "hp": hp})
+            ours = f"{p.ours}@{ue}"
+            jobs[ours] = ("bench.measure.perf", {"kind": "ours", "algo": p.ours, "env_id": env_id, "steps": steps,
+                                                 "warmup": warmup, "update_every": ue})
+            pairs.append(Pair(p.ours + suffix, ours, base, label, p.target))
+    return jobs, pairs
 
 
 def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
-             log=lambda msg: None, grid=None) -> tuple[list[Case], float]:
-    """Measure ``cases`` (names of :data:`ALL_CASES`); returns (rows, matmul peak FLOP/s).
+             log=lambda msg: None, grid=None, against: str = "sb3", sbx_python=None,
+             campaign=None) -> tuple[list[Case], float]:
+    """Measure ``cases`` (names of :func:`cases_for` ``against``); returns (rows, matmul peak FLOP/s).
 
-    ``grid(workers, env_id, runs, steps, warmup) -> env steps/s`` measures the grid case; it lives
-    in the run layer (:func:`bench.run.perf_grid.grid_steps_per_s`), which this layer may not import.
+    ``grid(workers, env_id, runs, steps, warmup) -> env steps/s`` measures the grid case and
+    ``campaign(env_id, steps) -> breakdown`` the campaign case; they live in the run layer
+    (:func:`bench.run.perf_grid.grid_steps_per_s`, :func:`bench.run.perf_campaign.campaign_case`), which this
+    layer may not import. ``sbx_python``: the SBX environment's interpreter (:func:`~bench.measure.perf_sbx.ensure_venv`).
     """
     if "grid" in cases and grid is None:
         raise ValueError("the grid case needs a grid measurement (bench.run.perf_grid.grid_steps_per_s)")
-    jobs: dict[str, tuple[str, dict]] = {}
-    for algo in (c for c in cases if c in THROUGHPUT):
-        sb3, n_steps, _ = THROUGHPUT[algo]
-        jobs[f"sb3 {sb3} n_steps={n_steps}"] = ("bench.measure.perf_sb3", {
-            "algo": sb3, "env_id": env_id, "steps": steps, "warmup": warmup, "n_steps": n_steps})
-        for ue in (None, 1):
-            jobs[f"{algo}@{ue}"] = ("bench.measure.perf", {"kind": "ours", "algo": algo, "env_id": env_id,
-                                                           "steps": steps, "warmup": warmup, "update_every": ue})
+    if "campaign" in cases and campaign is None:
+        raise ValueError("the campaign case needs a campaign measurement (bench.run.perf_campaign.campaign_case)")
+    jobs, pairs = peer_jobs(against, cases, env_id, steps, warmup)
     for algo in (c for c in cases if c in COST):
         for name in ("ddpg", algo):
             jobs.setdefault(f"{name}@None", ("bench.measure.perf", {
@@ -239,28 +316,32 @@ def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
                                                             "warmup": warmup, "updates": max(steps // 4, 50)})
     results: dict[str, list] = {name: [] for name in jobs}
     grid_rates: dict[int, list[float]] = {1: [], 2: []}
+    campaigns: list[dict] = []
     for rep in range(reps):
         for name, (module, job) in jobs.items():
-            results[name].append(run_child(module, dict(job)))
+            if module == SBX_MODULE:
+                from bench.measure.perf_sbx import run_sbx_child
+
+                results[name].append(run_sbx_child(sbx_python, dict(job)))
+            else:
+                results[name].append(run_child(module, dict(job)))
             log(f"rep {rep + 1}/{reps} {name}: {results[name][-1]}")
         if "grid" in cases:
             for workers in (1, 2):
                 grid_rates[workers].append(grid(workers, env_id, 4, steps, warmup))
                 log(f"rep {rep + 1}/{reps} grid {workers} worker(s): {grid_rates[workers][-1]:.1f} steps/s")
+        if "campaign" in cases:
+            campaigns.append(campaign(env_id, steps))
+            log(f"rep {rep + 1}/{reps} campaign: {campaigns[-1]}")
 
     def med(name, key):
         return statistics.median(r[key] for r in results[name])
 
     rows: list[Case] = []
     peak = max((r["peak"] for name in results if name.startswith("limit") for r in results[name]), default=0.0)
-    for algo in (c for c in cases if c in THROUGHPUT):
-        sb3, n_steps, target = THROUGHPUT[algo]
-        base_name = f"sb3 {sb3} n_steps={n_steps}"
-        base = med(base_name, "steps_per_s")
-        label = f"SB3 {sb3.upper()}" + (f" n_steps={n_steps}" if n_steps > 1 else "")
-        for ue, suffix in ((None, ""), (1, "@update_every=1")):
-            ours = med(f"{algo}@{ue}", "steps_per_s")
-            rows.append(Case(algo + suffix, ours, label, base, ours / base, target))
+    for pair in pairs:
+        base, ours = med(pair.base, "steps_per_s"), med(pair.ours, "steps_per_s")
+        rows.append(Case(pair.case, ours, pair.label, base, ours / base, pair.target))
     for algo in (c for c in cases if c in COST):
         ours, ddpg = med(f"{algo}@None", "steps_per_s"), med("ddpg@None", "steps_per_s")
         rows.append(Case(f"{algo} cost", ours, "overbench DDPG", ddpg, ddpg / ours, COST[algo], lower_is_better=True))
@@ -280,74 +361,18 @@ def run_perf(cases: list[str], env_id: str, steps: int, reps: int, warmup: int,
     if "memory" in cases:
         ratio, _, _ = memory_ratio()
         rows.append(Case("memory", None, "each field once", None, ratio, 1.1, lower_is_better=True))
+    if "campaign" in cases:
+        rows.append(campaign_row(campaigns))
     return rows, peak
 
 
-# -- output -----------------------------------------------------------------------------------------
-HEAD = ["case", "ours", "baseline", "baseline value", "ratio", "target", "met"]
-
-
-def _value(x: float | None) -> str:
-    return "—" if x is None else f"{x:,.1f} /s"
-
-
-def table_rows(rows: list[Case]) -> list[list[str]]:
-    return [[r.case, _value(r.ours_steps_per_s), r.baseline, _value(r.baseline_steps_per_s), f"{r.ratio:.2f}",
-             ("≤ " if r.lower_is_better else "≥ ") + f"{r.target:g}", "yes" if r.met else "**no**"] for r in rows]
-
-
-def print_table(rows: list[Case], console, peak: float) -> None:
-    from rich.table import Table
-
-    t = Table(title=f"bench perf (matmul peak {peak / 1e9:.1f} GFLOP/s, 1 thread)", title_justify="left")
-    for i, h in enumerate(HEAD):
-        t.add_column(h, justify="left" if i in (0, 2) else "right", no_wrap=True)
-    for row in table_rows(rows):
-        t.add_row(*(c.replace("**", "") for c in row))
-    console.print(t)
-
-
-def render_markdown(rows: list[Case], *, command: str, env_id: str, steps: int, reps: int, warmup: int,
-                    peak: float, wall_s: float, versions: dict[str, str],
-                    loads: tuple[float, float] | None = None) -> str:
-    from datetime import datetime, timezone
-
-    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    lines = table_rows(rows)
-    table = ["| " + " | ".join(HEAD) + " |", "|" + "|".join("---" for _ in HEAD) + "|"]
-    table += ["| " + " | ".join(r) + " |" for r in lines]
-    vers = ", ".join(f"{k} {v}" for k, v in versions.items() if k != "machine")
-    return "\n".join([
-        "# Training throughput: overbench against Stable-Baselines3", "",
-        (f"Generated by `{command}` on {versions.get('machine', '?')} on {stamp}; the command took "
-        f"{wall_s / 60:.1f} min. Versions: {vers}."), "",
-        (f"Env `{env_id}`; every measurement is a fresh process with 1 torch thread; {warmup} random-action "
-        f"steps fill the buffer, then {steps} timed env steps with one gradient update each (overbench at its "
-        "default `update_every` = 50 and at 1; SB3 `train_freq=1, gradient_steps=1`). "
-        f"{reps} interleaved repetitions (every job once per repetition), median shown. "
-        + (f"Single-core float32 matmul peak measured in the limit processes: **{peak / 1e9:.1f} GFLOP/s**."
-           if peak else "No limit case in this run, so no matmul peak was measured.")), "",
-        *table, "",
-        ("Aligned hyperparameters (SB3 set explicitly, see `bench/measure/perf_sb3.py`): MLPs 300-300, batch "
-        "100, Adam 1e-3 (SAC 3e-4, entropy coefficient learned with the same step size, target entropy −dim A), "
-        "γ 0.99, τ 0.005, Gaussian action noise 0.1, TD3 target noise 0.2 / clip 0.5 / policy delay 2, "
-        "1e6 replay, n-step cases with SB3's `n_steps=8` (`NStepReplayBuffer`). overbench runs its presets "
-        "unchanged (including its diagnostic backups every 1000 updates)."), "",
-        ("*ddpg/td3 update*: `learner.update` on pre-drawn batches, FLOPs from `torch.utils.flop_counter` "
-        "(matmul-class ops), ratio = achieved FLOP/s ÷ matmul peak; *its products alone*: the same update's "
-        "matrix products (recorded shapes and strides) replayed back to back on fresh tensors, the fraction of "
-        "peak the update could reach if everything around its products were free. *acting*: `learner.explore` on one "
-        "observation, ratio = calls/s ÷ 20 000/s (≥ 1 means ≤ 0.05 ms). *grid*: 4 DDPG runs "
-        f"({warmup} random + {steps} update steps and one evaluation episode each, a process per run) "
-        "on the local executor, 2 workers ÷ 1 worker. *memory*: bytes of every array of a 1e6-transition "
-        "`AntBulletEnv-v0` buffer ÷ 1e6 × (obs + action + reward as float32 + 2 one-byte flags). "
-        "*mve/steve cost*: time per training env step (acting, model training, imagined rollouts, critic and "
-        "actor updates) ÷ overbench DDPG's, both at the presets' defaults with model targets from the first "
-        "update (ratio ≤ target is met)."), "",
-        ("The machine is shared with other work: absolute rates move by ±20 % between invocations; the "
-        "ratios are measured side by side."
-         + ("" if loads is None else f" 1-minute load average of the machine ({os.cpu_count()} cores) when the "
-            f"command started: {loads[0]:.1f}, when it ended: {loads[1]:.1f}.")), ""])
+def campaign_row(breakdowns: list[dict]) -> Case:
+    """The campaign case's row: the repetition with the median share of everything else (its whole breakdown
+    kept in ``detail``, so its parts still sum to its own wall time)."""
+    ranked = sorted(breakdowns, key=lambda b: b["everything_else"] / b["wall"])
+    b = ranked[(len(ranked) - 1) // 2]
+    return Case(f"campaign {b['algo']} {b['steps']:,} steps: everything else", None, "wall time", None,
+                b["everything_else"] / b["wall"], CAMPAIGN_TARGET, lower_is_better=True, detail=b)
 
 
 if __name__ == "__main__":
