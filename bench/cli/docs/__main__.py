@@ -1,0 +1,7 @@
+"""``python -m bench.cli.docs``: regenerate the documentation's generated pages and blocks."""
+
+import sys
+
+from bench.cli.docs import main
+
+sys.exit(main())
