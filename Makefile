@@ -27,10 +27,12 @@ $(STAMP): pyproject.toml
 		|| (echo "install failed: see the pip output above"; exit 1)
 	@touch $(STAMP)
 
-run: $(STAMP)
-	@$(VENV)/bin/bench run --suite pybullet --algos $(QUICK_ALGOS) --seeds 1 --steps $(QUICK_STEPS) \
+QUICK_RUN    = $(VENV)/bin/bench run --suite pybullet --algos $(QUICK_ALGOS) --seeds 1 --steps $(QUICK_STEPS) \
 		--eval-every 2500 --out $(QUICK_OUT) \
 		--set start_steps=1000 update_after=1000 eval_episodes=3
+
+run: $(STAMP)
+	@$(QUICK_RUN)
 
 # The cluster tests need Ray and a PostgreSQL driver (extras ray, postgres); `make run` stays without them.
 # torch is installed already (above), so pip keeps it. The PostgreSQL server (initdb, pg_ctl) is the system's.
@@ -146,3 +148,46 @@ campaign-paper: $(TEST_STAMP)
 
 clean-quickstart:
 	rm -rf $(QUICK_OUT)
+
+# The documentation (docs/, mkdocs.yml). `make docs` builds the site into build/site/, warnings as errors (a broken
+# link or reference fails it). `make docs-generate` rewrites the generated reference pages (CLI, config fields,
+# algorithms, suites) and the blocks that quote committed results files (python -m bench.cli.docs; a test fails
+# while they are stale). `make docs-transcript` captures what `make run` prints into results/make-run.txt (the
+# README quotes it), then regenerates. `make test` installs the docs extra and Debian's chromium (the browser test).
+DOCS_STAMP := $(VENV)/.overbench-docs-extras
+.PHONY: docs docs-generate docs-transcript chromium
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	@echo "installing the docs extra (mkdocs-material, mkdocstrings) ..."
+	@$(PIP) install -e ".[docs]" 2>&1 | grep -v "is ignored" || true
+	@$(PY) -W ignore -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
+	@$(PY) -c "import mkdocs, material, mkdocstrings, websockets" 2>/dev/null \
+		|| (echo "install of the docs extra failed: see above"; exit 1)
+	@touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	@NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
+docs-generate: $(STAMP)
+	@$(PY) -m bench.cli.docs
+
+docs-transcript: $(STAMP)
+	@$(QUICK_RUN) > results/make-run.txt 2>&1 || { cat results/make-run.txt; exit 1; }
+	@cat results/make-run.txt
+	@$(PY) -m bench.cli.docs
+
+# Debian's chromium for tests/test_docs_site.py, installed when missing (as root, with apt-get); elsewhere that test
+# is skipped with the reason.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing Debian's chromium (the documentation's browser test) ..."; \
+		{ DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium fonts-dejavu-core \
+			>/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive \
+			apt-get install -y -qq --no-install-recommends chromium fonts-dejavu-core >/dev/null 2>&1; }; } \
+		|| echo "chromium could not be installed: the documentation's browser test will be skipped"; \
+	else echo "no chromium, and no root apt-get to install it: the documentation's browser test will be skipped"; fi
+
+test: $(DOCS_STAMP) chromium
+
+# the campaign's report also regenerates the README's results teaser and the numbers the docs quote
+CAMPAIGN_REPORT += && $(PY) -m bench.cli.docs
