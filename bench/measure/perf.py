@@ -76,9 +76,10 @@ def cases_for(against: str) -> tuple[str, ...]:
 
 # -- children: one measurement per fresh process ---------------------------------------------------
 def ours_steps_per_s(algo: str, env_id: str, steps: int, warmup: int, update_every: int | None = None,
-                     seed: int = 0) -> float:
-    """overbench's env steps/s over ``steps`` steps after ``warmup`` random ones (the preset's config,
-    one update per env step, in blocks of ``update_every``; the final evaluation is not timed)."""
+                     seed: int = 0) -> dict:
+    """``{"steps_per_s", "cores"}``: overbench's env steps/s over ``steps`` steps after ``warmup`` random ones
+    (the preset's config, one update per env step, in blocks of ``update_every``; the final evaluation is not
+    timed) and this process's CPU time ÷ wall time over them (as the peers' children report it)."""
     import torch
 
     from algorithms.registry import parse
@@ -92,17 +93,18 @@ def ours_steps_per_s(algo: str, env_id: str, steps: int, warmup: int, update_eve
                               update_every=update_every or cfg.update_every, eval_every=10**9,
                               eval_episodes=1, seed=seed).validate()
     trainer = Trainer(cfg, env_id)
-    marks: dict[int, float] = {}
+    marks: dict[int, tuple[float, float]] = {}
 
     def clock(step, _ret):
         if step in (warmup, warmup + steps):
-            marks[step] = time.perf_counter()
+            marks[step] = (time.perf_counter(), time.process_time())
 
     try:
         trainer.train(on_progress=clock, progress_every=1)
     finally:
         trainer.close()
-    return steps / (marks[warmup + steps] - marks[warmup])
+    (w0, c0), (w1, c1) = marks[warmup], marks[warmup + steps]
+    return {"steps_per_s": steps / (w1 - w0), "cores": (c1 - c0) / (w1 - w0)}
 
 
 def limit(algo: str, env_id: str, warmup: int, updates: int, seed: int = 0) -> dict:
@@ -186,7 +188,7 @@ def matmuls_alone_s(fn) -> tuple[float, int]:
 def child(job: dict) -> dict:
     kind = job.pop("kind")
     if kind == "ours":
-        return {"steps_per_s": ours_steps_per_s(**job)}
+        return ours_steps_per_s(**job)
     return limit(**job)
 
 
