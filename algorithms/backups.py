@@ -14,9 +14,12 @@ and a :class:`BackupRule` picks which k it needs and how to combine them (paper 
     avg1   Q̂ = 1/(n-1) Σ_{k=2..n} Q̂^(k)      (MMDDPG(n-avg-1))
 
 Distributional bootstraps (TQC) give V'(s) as J sorted atoms [M, J] instead of a value [M]; then every
-Q̂^(k) is J atoms (the same line, per atom: a non-negative discount keeps them sorted) and the mixture
-is taken atom by atom, i.e. over quantile functions (``avg``: the quantile average, the 1-D Wasserstein
-barycenter; its mean is the mean of the Q̂^(k) means, as for scalar backups).
+Q̂^(k) is J atoms (the same line, per atom: a non-negative discount keeps them sorted). ``avg`` and
+``avg1`` average atom by atom, i.e. over quantile functions (the quantile average, the 1-D Wasserstein
+barycenter; its mean is the mean of the Q̂^(k) means, as for scalar backups). ``min`` takes, per sample,
+the atoms of the one backup whose mean is smallest, k* = argmin_k mean_j Q̂^(k)_j, so the target's mean
+is min_k of the backups' means, as MMDDPG's min of scalar backups. (An atom-by-atom minimum would be a
+distribution below every backup, its mean below that min whenever the backups' quantile functions cross.)
 """
 
 from __future__ import annotations
@@ -47,8 +50,12 @@ class BackupRule:
         return tuple(range(1, self.n + 1))
 
     def combine(self, q_hat_BK: torch.Tensor) -> torch.Tensor:
-        """Mix backups [B, K] (columns ordered as :attr:`ks`) into the target [B]; atoms [B, K, J] -> [B, J]."""
+        """Mix backups [B, K] (columns ordered as :attr:`ks`) into the target [B]; atoms [B, K, J] -> [B, J]
+        (``min`` on atoms: the atoms of each sample's backup of smallest mean, module docstring)."""
         if self.mixture == "min":
+            if q_hat_BK.dim() == 3:
+                k_B = q_hat_BK.mean(dim=2).argmin(dim=1)
+                return q_hat_BK[torch.arange(len(k_B)), k_B]
             return q_hat_BK.min(dim=1).values
         if q_hat_BK.shape[1] == 1:  # fixed: the one backup itself (a view, no reduction)
             return q_hat_BK[:, 0]

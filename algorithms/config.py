@@ -51,6 +51,12 @@ class Config:
     """SAC: learn the temperature towards `target_entropy` (Haarnoja et al. 2018b)."""
     target_entropy: float = -1.0
     """SAC target entropy per action dimension (target = target_entropy * act_dim)."""
+    target_entropy_rule: str = "per-dim"
+    """How SAC's target entropy H̄ follows from `target_entropy`: 'per-dim' (H̄ = target_entropy × act_dim),
+    'total' (H̄ = target_entropy) or 'mbpo' (MBPO's per-task table, as REDQ's reference code: Hopper −1,
+    HalfCheetah −3, Walker2d −3, Ant −4, Humanoid −2; PyBullet tasks map to the same family, e.g.
+    HopperBulletEnv-v0 → Hopper; resolved from the env id when the learner is built, any other env is an
+    error; algorithms/tasks.py)."""
     cross_truncation: bool = False
     """Reproduction only: let k-step windows run through time limits into the next episode,
     as the paper's reference code does (DESIGN §1). Off by default."""
@@ -65,6 +71,15 @@ class Config:
     mve_target: str = "mean"
     """MVE's target: 'mean' of the candidates T^0..T^H (default, as STEVE's mve_mean baseline) or 'last'
     (the H-step target T^H, MVE's TD-k target at the real state)."""
+    expansion_actor: str = "target"
+    """The policy that picks the imagined actions â_k and the bootstrap actions of model rollouts: 'target'
+    (μ', as DDPG's 1-step target) or 'online' (μ, as STEVE's reference code, which keeps no target actor)."""
+    steve_termination: str = "reward"
+    """Whose termination head gives the continuation p_k of STEVE's pair (dynamics i, reward j): 'reward'
+    (member j, on trajectory i's states) or 'dynamics' (member i on its own trajectory, as STEVE's paper
+    and reference code, where termination belongs to the transition model)."""
+    steve_eps: float = 1e-6
+    """ε in STEVE's weights 1/(var_h + ε) (the reference code: 1e-8)."""
     critic_target: str = "min"
     """How the bootstrap reduces the N target critics: 'min' (over all; TD3, SAC), 'subset-min' (over
     `target_subset` of them, drawn afresh each update from the learner's own RNG; REDQ), 'mean', or
@@ -77,6 +92,9 @@ class Config:
     (squared TD error). Needs critic_target 'truncated'."""
     drop_quantiles: int = 2
     """TQC's d: target atoms dropped per critic (the d · N largest of the pooled N × `quantiles`)."""
+    drop_quantiles_rule: str = "fixed"
+    """'fixed': TQC's d is `drop_quantiles`; 'tqc-paper': d from the TQC authors' per-task table (Hopper 5,
+    HalfCheetah 0, Walker2d, Ant, Humanoid 2), resolved from the env id like target_entropy_rule 'mbpo'."""
     actor_critic_reduction: str = "auto"
     """The Q the actor ascends: 'first' (Q_1), 'min' or 'mean' over the N critics (quantile critics:
     each one's mean over quantiles); 'auto' = the policy's own rule (deterministic: 'first', gaussian:
@@ -84,9 +102,15 @@ class Config:
     sync_every: int = 0
     """Move the target networks every this many critic updates; 0 = together with the actor (every
     `policy_delay`, TD3's rule). REDQ: 1 (every update, while the actor steps every 20)."""
+    actor_step_first: bool = False
+    """Take the actor (and temperature) step on the critics as they were *before* this update's critic step,
+    as REDQ's reference code does; False: after it (TD3, SAC, sb3-contrib's TQC)."""
     # --- networks and optimisation -------------------------------------------------------
     hidden: tuple[int, ...] = (300, 300)
     """Hidden layer sizes of actor and critic MLPs (ReLU)."""
+    critic_hidden: tuple[int, ...] = ()
+    """Hidden layer sizes of the critics when they differ from the actor's; () = `hidden` (TQC's reference
+    code: critics 512-512-512, actor 256-256)."""
     actor_lr: float = 1e-3
     """Adam step size of the actor."""
     critic_lr: float = 1e-3
@@ -246,8 +270,9 @@ class Config:
     def from_dict(cls, d: dict) -> Config:
         known = {f.name for f in dataclasses.fields(cls)}
         d = {k: v for k, v in d.items() if k in known}
-        if "hidden" in d:
-            d["hidden"] = tuple(d["hidden"])
+        for key in ("hidden", "model_hidden", "critic_hidden"):  # JSON gives lists; the fields are tuples
+            if key in d:
+                d[key] = tuple(d[key])
         return cls(**d)
 
 
@@ -264,7 +289,8 @@ REMEDY_FIELDS = ("policy", "critics", "n", "mixture", "target_smoothing", "targe
                  "policy_delay", "alpha", "autotune_alpha", "target_entropy", "cross_truncation",
                  "expansion", "horizon", "model_members", "mve_target",
                  "critic_target", "target_subset", "quantiles", "drop_quantiles", "actor_critic_reduction",
-                 "sync_every")
+                 "sync_every", "target_entropy_rule", "drop_quantiles_rule", "actor_step_first", "expansion_actor",
+                 "steve_termination", "steve_eps")
 """The remedy axes (DESIGN §2): an algorithm's name (:func:`algorithms.registry.name_for`) describes all of
 them; every other field is a setting that runs compared in one leaderboard row must share."""
 

@@ -2,8 +2,9 @@
 target rule beside :mod:`algorithms.backups`, on DDPG's actor, critics and replay.
 
 From a replayed transition (s_t, a_t, r_t, s_{t+1}, d_t) the model (:mod:`algorithms.model`) imagines
-H steps from the *real* s_{t+1} under the target policy μ': ŝ_1 = s_{t+1}, â_k = μ'(ŝ_k),
-ŝ_{k+1} = f(ŝ_k, â_k), with predicted rewards r̂_k and continuation probabilities p_k = 1 − σ(ℓ̂_k).
+H steps from the *real* s_{t+1} under a policy π (``expansion_actor``: the target actor μ', default, or the
+online μ, as STEVE's reference code): ŝ_1 = s_{t+1}, â_k = π(ŝ_k), ŝ_{k+1} = f(ŝ_k, â_k), with predicted
+rewards r̂_k and continuation probabilities p_k = 1 − σ(ℓ̂_k).
 The candidates, h = 0..H (STEVE Eq. 3 / MVE Eq. 2), are::
 
     alive_1 = 1 − d_t,   alive_{k+1} = alive_k · p_k                     (soft, cumulative continuation)
@@ -16,11 +17,15 @@ zeroes every imagined term. The rules:
            (one target critic; the clipped min with 2); candidates averaged over members; target =
            mean_h T^h (``mve_target=mean``, default) or T^H (``last``).
     steve  every (dynamics i × reward j × target critic c) combination: M·M·C samples of each T^h;
-           w_h = 1/(var_h + ε) normalised over h; target = Σ_h w_h mean_h  (STEVE Eq. 5).
+           w_h = 1/(var_h + ε) normalised over h (ε = ``steve_eps``); target = Σ_h w_h mean_h (STEVE Eq. 5).
 
 One network per member predicts Δs, reward and termination, so "reward model j" is member j's reward
-and termination heads evaluated on dynamics member i's imagined states and actions (each imagined state
-is fed to all M members: M² rows per step, the cost of STEVE's M×M pairs).
+head evaluated on dynamics member i's imagined states and actions (each imagined state is fed to all M
+members: M² rows per step, the cost of STEVE's M×M pairs). The continuation p_k of pair (i, j) comes from
+member j's termination head on trajectory i (``steve_termination='reward'``, default) or from member i's
+on its own trajectory ('dynamics', as STEVE's paper and reference code, where the transition model
+predicts termination). ``docs/explanation/departures.md`` lists where the defaults depart from the
+reference code and why.
 """
 
 from __future__ import annotations
@@ -34,19 +39,20 @@ from algorithms.buffer import Windows
 from algorithms.config import Config
 from algorithms.learner import ActorCritic, UpdateStats, to_tensor
 from algorithms.model import WorldModel
+from algorithms.tasks import check_rules
 
 STEVE_EPS = 1e-6
-"""ε in STEVE's weights 1/(var + ε): with one member of each ensemble every var is 0, so the weights
-are uniform over horizons (a fixed-weight mixture)."""
+"""The default ε in STEVE's weights 1/(var + ε) (``Config.steve_eps``): with one member of each ensemble
+every var is 0, so the weights are uniform over horizons (a fixed-weight mixture)."""
 
 
 @dataclass
 class Rollout:
     """An imagined rollout of horizon H from B real next states (Md dynamics, Mr reward members).
 
-    states [H+1, Md, B, O]: ŝ_1..ŝ_{H+1} (ŝ_1 = s_{t+1} repeated); actions [H+1, Md, B, A] = μ'(ŝ_k);
-    rewards, cont [H, Mr, Md, B]: r̂_k and p_k for k = 1..H (Mr = Md and only the diagonal is filled with
-    distinct values when ``cross`` is False: then Mr = 1 and member i's own reward sits at [.., 0, i, ..]).
+    states [H+1, Md, B, O]: ŝ_1..ŝ_{H+1} (ŝ_1 = s_{t+1} repeated); actions [H+1, Md, B, A] = π(ŝ_k);
+    rewards, cont [H, Mr, Md, B]: r̂_k and p_k for k = 1..H, reward member j at [k, j, i, b] on dynamics
+    member i's trajectory (``cross`` False: Mr = 1 and member i's own reward sits at [k, 0, i, b]).
     """
 
     states: torch.Tensor
@@ -56,29 +62,34 @@ class Rollout:
 
 
 @torch.no_grad()
-def imagine(model, target_action, s1_BO: torch.Tensor, horizon: int, cross: bool) -> Rollout:
-    """Roll ``model`` (an :class:`~algorithms.model.EnsembleModel`) H steps from ``s1_BO`` under
-    ``target_action`` ([N, O] -> [N, A]). ``cross``: every member's reward on every member's trajectory."""
+def imagine(model, actor, s1_BO: torch.Tensor, horizon: int, cross: bool, termination: str = "reward"
+            ) -> Rollout:
+    """Roll ``model`` (an :class:`~algorithms.model.EnsembleModel`) H steps from ``s1_BO`` under ``actor``
+    ([N, O] -> [N, A]). ``cross``: every member's reward on every member's trajectory; ``termination``
+    ('reward' or 'dynamics', module docstring): whose termination head gives the pair's continuation."""
+    own = termination == "dynamics"
     M, (B, O) = model.members, s1_BO.shape
     states, actions, rewards, cont = [s1_BO.expand(M, B, O)], [], [], []
     for k in range(horizon + 1):
         s = states[-1]
-        if k == 0:  # the real s_{t+1}: one target action for all members
-            a = target_action(s1_BO).expand(M, B, -1)
+        if k == 0:  # the real s_{t+1}: one action for all members
+            a = actor(s1_BO).expand(M, B, -1)
         else:
-            a = target_action(s.reshape(M * B, O)).reshape(M, B, -1)
+            a = actor(s.reshape(M * B, O)).reshape(M, B, -1)
         actions.append(a)
         if k == horizon:
             break
         if k == 0 or not cross:  # member i on its own (k = 0: the shared real state) rows
             nxt, r, logit = model.predict(s[0] if k == 0 else s, a[0] if k == 0 else a)  # [M, B, ·]
             r_, c_ = (r[:, None], logit[:, None]) if cross else (r[None], logit[None])     # [Mr, Md, B]
-            if cross:
-                r_, c_ = r_.expand(M, M, B), c_.expand(M, M, B)
+            if cross:  # k = 0: member j's reward at [j, i]; its own termination at [j, i] ('reward') or i's
+                r_, c_ = r_.expand(M, M, B), (logit[None] if own else c_).expand(M, M, B)
         else:  # every member j on every trajectory i: [Mj, Mi·B]
             nxt_all, r, logit = model.predict(s.reshape(M * B, O), a.reshape(M * B, -1))
             nxt = nxt_all.reshape(M, M, B, O).diagonal(dim1=0, dim2=1).permute(2, 0, 1)  # member i on i
-            r_, c_ = r.reshape(M, M, B), logit.reshape(M, M, B)
+            r_, c_ = r.reshape(M, M, B), logit.reshape(M, M, B)                          # [j, i, B]
+            if own:  # member i's termination on its own trajectory, for every reward member j
+                c_ = c_.diagonal(dim1=0, dim2=1).T[None].expand(M, M, B)
         states.append(nxt)
         rewards.append(r_)
         cont.append(torch.sigmoid(-c_))
@@ -123,6 +134,7 @@ class ModelBasedActorCritic(ActorCritic):
     """
 
     def __init__(self, cfg: Config, obs_dim: int, act_dim: int):
+        check_rules(cfg)  # expansion_actor, steve_termination, steve_eps
         super().__init__(cfg, obs_dim, act_dim)
         self.world = WorldModel(cfg, obs_dim, act_dim)
         self.model = self.world.net
@@ -133,8 +145,9 @@ class ModelBasedActorCritic(ActorCritic):
         return self.world.train_block(buffer, steps)
 
     def imagine(self, next_obs_BO: torch.Tensor) -> Rollout:
-        return imagine(self.model, self.policy.target_action, next_obs_BO, self.cfg.horizon,
-                       cross=self.cfg.expansion == "steve")
+        actor = self.policy.target_action if self.cfg.expansion_actor == "target" else self.policy.act
+        return imagine(self.model, actor, next_obs_BO, self.cfg.horizon, cross=self.cfg.expansion == "steve",
+                       termination=self.cfg.steve_termination)
 
     def update(self, batch: Windows) -> UpdateStats:
         use_model = self.world.ready and self.cfg.horizon > 0
@@ -171,7 +184,7 @@ class ModelBasedActorCritic(ActorCritic):
         cand_KSB = cand.reshape(K, -1, B)
         means_BK = cand_KSB.mean(1).T
         if self.cfg.expansion == "steve":
-            target, w = steve_combine(cand_KSB)
+            target, w = steve_combine(cand_KSB, self.cfg.steve_eps)
             self._w0 = w[0].mean()
             return means_BK, target
         return means_BK, (means_BK[:, -1] if self.cfg.mve_target == "last" else means_BK.mean(1))

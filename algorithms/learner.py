@@ -11,6 +11,7 @@ One update (paper Eqs. DDPG critic / n-step objective / DDPG actor)::
     L_Q = Σ_c mean_B (Q_c(s, a) − Q̂)²                              # critic step (quantile critics:
                                                                     #   the quantile Huber loss)
     every `policy_delay` updates: actor step; then (or every `sync_every`) θ⁻ ← (1−τ)θ⁻ + τθ
+    (``actor_step_first``: the actor step before the critic step, on the critics before it; REDQ's code)
 
 REDQ's random subset is drawn once per update from the learner's own generator (seeded from
 ``cfg.seed``, saved in :meth:`state_dict`), so a resumed run draws the same subsets.
@@ -30,6 +31,7 @@ from algorithms.networks import CriticSet, polyak
 from algorithms.optim import FusedAdam
 from algorithms.policies import POLICIES
 from algorithms.quantiles import quantile_huber_loss
+from algorithms.tasks import drop_quantiles_of
 
 
 @dataclass
@@ -63,9 +65,9 @@ class ActorCritic:
         actor_rule = cfg.actor_critic_reduction
         if actor_rule == "auto":
             actor_rule = "first" if cfg.policy == "deterministic" else "min"
-        self.critics = CriticSet(obs_dim, act_dim, cfg.hidden, cfg.critics, quantiles=cfg.quantiles,
-                                 target_rule=cfg.critic_target, subset_size=cfg.target_subset,
-                                 drop=cfg.drop_quantiles, actor_rule=actor_rule)
+        self.critics = CriticSet(obs_dim, act_dim, cfg.critic_hidden or cfg.hidden, cfg.critics,
+                                 quantiles=cfg.quantiles, target_rule=cfg.critic_target,
+                                 subset_size=cfg.target_subset, drop=drop_quantiles_of(cfg), actor_rule=actor_rule)
         # the learner's own stream for REDQ's target subsets (nothing else draws from it)
         self.rng = torch.Generator().manual_seed(int(np.random.SeedSequence([cfg.seed, 7]).generate_state(1)[0]))
         self.critic_opt = FusedAdam(self.critics.nets.parameters(), lr=cfg.critic_lr)
@@ -105,12 +107,14 @@ class ActorCritic:
         """
         obs, act = to_tensor(batch.obs), to_tensor(batch.action)
         q_hat_BK, target_B = self.compute_targets(batch)
+        actor_updated = (self.updates + 1) % self.cfg.policy_delay == 0
+        if actor_updated and self.cfg.actor_step_first:  # REDQ's reference order: the critics before their step
+            actor_first = self.actor_step(obs)
         critic_loss, q_CB = self.critic_step(obs, act, target_B)
         self.updates += 1
         scalars = [critic_loss, q_CB[0].mean(), target_B.mean()]
-        actor_updated = self.updates % self.cfg.policy_delay == 0
         if actor_updated:
-            actor_loss, entropy = self.actor_step(obs)
+            actor_loss, entropy = actor_first if self.cfg.actor_step_first else self.actor_step(obs)
             scalars += [actor_loss] if entropy is None else [actor_loss, entropy]
         if actor_updated if self.cfg.sync_every == 0 else self.updates % self.cfg.sync_every == 0:
             self.sync_targets()

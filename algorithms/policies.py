@@ -26,6 +26,7 @@ from algorithms.config import Config
 from algorithms.fastmlp import mlp_act, mlp_infer, squashed_gaussian_backward, squashed_gaussian_forward
 from algorithms.networks import LOG_STD_MAX, LOG_STD_MIN, CriticSet, DeterministicActor, SquashedGaussianActor
 from algorithms.optim import FusedAdam
+from algorithms.tasks import target_entropy_of
 
 
 def smoothed(action_BA: torch.Tensor, noise: float, clip: float) -> torch.Tensor:
@@ -94,7 +95,7 @@ class EntropyPolicy(nn.Module):
         self.opt = FusedAdam(self.actor.parameters(), lr=cfg.actor_lr)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(cfg.alpha))), requires_grad=cfg.autotune_alpha)
         self.alpha_opt = FusedAdam([self.log_alpha], lr=cfg.alpha_lr)
-        self.target_entropy = cfg.target_entropy * act_dim
+        self.target_entropy = target_entropy_of(cfg, act_dim)  # H̄ (cfg.target_entropy_rule)
 
     @property
     def alpha(self) -> torch.Tensor:

@@ -26,7 +26,40 @@ Model-based expansion (:mod:`algorithms.expansion`) is DDPG + a learned model + 
                  10k model updates before model targets, 4 updates (policy and model) per env step
 
 ``mve``/``steve`` are CPU-sized (README, "Model-based expansion"); their ids take remedy changes like
-the others (``steve+horizon=5``).
+the others (``steve+horizon=5``). The -paper presets also take the reference code's target rules:
+rollouts under the online actor (``expansion_actor='online'``, valuerl.py ``build_Q_expansion_graph``:
+the code keeps no target actor), and for STEVE the continuation from the dynamics member
+(``steve_termination='dynamics'``, worldmodel.py ``transition``: the done predictor is indexed with the
+transition ensemble) and ε = 1e-8 (valuerl.py: ``1./(target_variances + 1e-8)``).
+
+``redq``/``tqc`` keep the project's protocol (300-300 networks, batch 100, 10k random steps, α from 0.2,
+blocks of 50 updates). ``redq-paper`` and ``tqc-paper`` are their authors' protocols, each value from the
+reference code (a *per-task* value is a rule, resolved from the env id: :mod:`algorithms.tasks`)::
+
+    redq-paper   redq + hidden 256-256, batch 256, start_steps 5000, update_after 5000, update_every 1
+                 (20 updates and one actor step per env step), alpha 1.0, target_entropy_rule 'mbpo',
+                 actor_step_first
+    tqc-paper    tqc  + hidden 256-256 (actor), critic_hidden 512-512-512, batch 256, start_steps 0,
+                 update_after 256, update_every 1, alpha 1.0, drop_quantiles_rule 'tqc-paper'
+
+REDQ, watchernyu/REDQ @ 7b5d1bf: ``REDQSACAgent.__init__`` and ``redq_sac`` defaults (redq/algos/redq_sac.py,
+experiments/train_redq_sac.py): hidden_sizes=(256, 256), batch_size=256, lr=3e-4 (all networks and α),
+gamma=0.99, polyak=0.995, start_steps=5000, delay_update_steps='auto' (= start_steps), utd_ratio=20,
+num_Q=10, num_min=2, policy_update_delay=20, target_entropy='mbpo' (redq/algos/core.py
+``mbpo_target_entropy_dict``, a total, not per dimension); ``log_alpha = torch.zeros(1)`` (α starts at
+1.0); ``train``: the policy loss is formed and stepped after the critic loss's backward and before the
+critic optimiser steps, i.e. on the critics before their update; targets are moved after every update.
+
+TQC, SamsungLabs/tqc_pytorch @ 65114eb (the authors' PyTorch code): main.py arguments n_nets=5,
+n_quantiles=25, top_quantiles_to_drop_per_net=2 with the README's per-task table, batch_size=256,
+discount=0.99, tau=0.005, training from ``t >= batch_size`` with the actor acting from the first step
+(no random phase); tqc/structures.py: critics ``Mlp(…, [512, 512, 512], …)``, actor ``[256, 256]``;
+tqc/trainer.py: Adam lr 3e-4 for actor, critics and α, ``log_alpha = torch.zeros((1,))``, target entropy
+−dim(A), one actor step and one target move per update. sb3-contrib @ 0ca7fdd (sb3_contrib/tqc/tqc.py)
+and SBX @ 9bdc9c1 (sbx/tqc/tqc.py) agree on lr, batch, τ, γ, 25 quantiles, d = 2, α from 1.0 ('auto'),
+−dim(A) and the actor on the updated critics' mean; their defaults differ in n_critics=2, 256-256 critics
+and learning_starts=100 (random actions until then), so ``tqc-paper`` follows the authors' code.
+``docs/explanation/departures.md`` lists what still differs from the reference code.
 """
 
 from __future__ import annotations
@@ -46,14 +79,18 @@ class UnknownAlgorithm(ValueError):
 VALID_FORMS = (
     "ddpg, mddpg-<n>, mmddpg-<n>-{avg,min,avg1}, td3, sac, redq, tqc, ddpg-<n>[-mix], td3-<n>[-mix], "
     "sac-<n>[-mix], redq-<n>[-mix], tqc-<n>[-mix], mve, steve, mve-paper, steve-paper, "
+    "redq-paper[-<n>[-mix]], tqc-paper[-<n>[-mix]], "
     "any of these + <remedy field>=<value> (e.g. ddpg+critics=2), or a set (paper, all); "
     "n >= 1 (avg1 needs n >= 2)"
 )
 MODEL_BASED = ("mve", "steve", "mve-paper", "steve-paper")
 """Ids of the model-based expansion presets (no n or mixture in the id: they use the 1-step window)."""
+REFERENCE_PROTOCOLS = ("redq-paper", "tqc-paper")
+"""Model-free presets at their authors' protocols (they take per-task values: an env of a known family)."""
 
 _MVE = Config(algo="mve", expansion="mve", horizon=3, model_members=1)
 _STEVE = Config(algo="steve", expansion="steve", critics=2, horizon=3, model_members=2)
+_REFERENCE_RULES = {"expansion_actor": "online"}
 _PAPER_SIZES = {"hidden": (128, 128), "model_members": 4, "model_hidden": (512,) * 7, "batch_size": 512,
                 "model_batch_size": 512, "model_warmup": 10_000, "updates_per_step": 4.0,
                 "model_updates_per_step": 4.0}
@@ -67,8 +104,10 @@ BASES: dict[str, Config] = {
     "sac": Config(algo="sac", policy="gaussian", critics=2, actor_lr=3e-4, critic_lr=3e-4),
     "mve": _MVE,
     "steve": _STEVE,
-    "mve-paper": dataclasses.replace(_MVE, algo="mve-paper", **{**_PAPER_SIZES, "model_members": 1}),
-    "steve-paper": dataclasses.replace(_STEVE, algo="steve-paper", critics=4, **_PAPER_SIZES),
+    "mve-paper": dataclasses.replace(_MVE, algo="mve-paper", **{**_PAPER_SIZES, "model_members": 1},
+                                     **_REFERENCE_RULES),
+    "steve-paper": dataclasses.replace(_STEVE, algo="steve-paper", critics=4, **_PAPER_SIZES, **_REFERENCE_RULES,
+                                       steve_termination="dynamics", steve_eps=1e-8),
     # REDQ (Chen et al., ICLR 2021; watchernyu/REDQ): N=10, M=2, G=20, one actor step per env step,
     # targets moved every update, actor on the mean of all N
     "redq": Config(algo="redq", policy="gaussian", critics=10, critic_target="subset-min", target_subset=2,
@@ -78,16 +117,30 @@ BASES: dict[str, Config] = {
     "tqc": Config(algo="tqc", policy="gaussian", critics=5, critic_target="truncated", quantiles=25,
                   drop_quantiles=2, actor_critic_reduction="mean", actor_lr=3e-4, critic_lr=3e-4),
 }
+PAPER_SETTINGS: dict[str, dict] = {
+    "mve-paper": _PAPER_SIZES, "steve-paper": _PAPER_SIZES,
+    "redq-paper": {"hidden": (256, 256), "batch_size": 256, "start_steps": 5_000, "update_after": 5_000,
+                   "update_every": 1},
+    "tqc-paper": {"hidden": (256, 256), "critic_hidden": (512, 512, 512), "batch_size": 256, "start_steps": 0,
+                  "update_after": 256, "update_every": 1},
+}
+"""The settings (fields outside REMEDY_FIELDS) of each -paper preset: a config is named after a -paper
+preset only when it has them (module docstring: the reference code each value comes from)."""
+BASES["redq-paper"] = dataclasses.replace(BASES["redq"], algo="redq-paper", alpha=1.0, target_entropy_rule="mbpo",
+                                          actor_step_first=True, **PAPER_SETTINGS["redq-paper"])
+BASES["tqc-paper"] = dataclasses.replace(BASES["tqc"], algo="tqc-paper", alpha=1.0, drop_quantiles_rule="tqc-paper",
+                                         **PAPER_SETTINGS["tqc-paper"])
 
 FAMILY_NAMES = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "redq": "REDQ", "tqc": "TQC", "mve": "MVE",
-                "steve": "STEVE", "mve-paper": "MVE", "steve-paper": "STEVE"}
+                "steve": "STEVE", "mve-paper": "MVE", "steve-paper": "STEVE", "redq-paper": "REDQ",
+                "tqc-paper": "TQC"}
 
 SETS: dict[str, tuple[str, ...]] = {
     "paper": ("mmddpg-8-avg", "ddpg", "td3", "sac", "mve", "steve"),
 }
 SETS["all"] = SETS["paper"] + ("mddpg-3", "mddpg-5", "mmddpg-8-min", "mmddpg-8-avg1", "redq", "tqc")
 
-_ID = re.compile(r"^(?P<base>m{0,2}ddpg|td3|sac|redq|tqc)(?:-(?P<n>\d+)(?:-(?P<mix>[a-z0-9]+))?)?$")
+_ID = re.compile(r"^(?P<base>m{0,2}ddpg|td3|sac|redq(?:-paper)?|tqc(?:-paper)?)(?:-(?P<n>\d+)(?:-(?P<mix>[a-z0-9]+))?)?$")
 
 
 @dataclass(frozen=True)
@@ -146,7 +199,11 @@ class AlgoSpec:
                 "redq": "REDQ: SAC with 10 critics, min over a random 2 per update, 20 updates per step "
                         "(Chen et al. 2021)",
                 "tqc": "TQC: SAC with 5 critics of 25 quantiles, the top 2 per critic dropped from the "
-                       "pooled target (Kuznetsov et al. 2020)"}[self.base]
+                       "pooled target (Kuznetsov et al. 2020)",
+                "redq-paper": "REDQ at its reference code's protocol: 256-256, batch 256, 5k random steps, "
+                              "alpha from 1, MBPO's target entropy per task (Chen et al. 2021)",
+                "tqc-paper": "TQC at its authors' protocol: critics 512x3, actor 256-256, batch 256, alpha from 1, "
+                             "d per task (Kuznetsov et al. 2020)"}[self.base]
         if self.n == 1 and self.mixture == "fixed":
             return base
         return f"{base.split(':')[0]} with a {self.backup_text} backup"
@@ -222,12 +279,20 @@ def _relevant(cfg: Config) -> set[str]:
     elif cfg.expansion != "mve":
         fields -= {"mve_target"}
     if cfg.policy != "gaussian":
-        fields -= {"alpha", "autotune_alpha", "target_entropy"}
+        fields -= {"alpha", "autotune_alpha", "target_entropy", "target_entropy_rule"}
+    elif cfg.target_entropy_rule == "mbpo":
+        fields -= {"target_entropy"}
+    if cfg.expansion != "steve":
+        fields -= {"steve_termination", "steve_eps"}
+    if cfg.expansion == "none":
+        fields -= {"expansion_actor"}
     if not cfg.target_smoothing:
         fields -= {"target_noise", "target_noise_clip"}
     if cfg.critic_target != "subset-min":
         fields -= {"target_subset"}
     if cfg.critic_target != "truncated":
+        fields -= {"drop_quantiles", "drop_quantiles_rule"}
+    elif cfg.drop_quantiles_rule == "tqc-paper":
         fields -= {"drop_quantiles"}
     return fields
 
@@ -252,7 +317,7 @@ def _closest_base(cfg: Config) -> str:
         """Only presets of the config's expansion; a -paper preset only for configs with its reference sizes."""
         if BASES[b].expansion != cfg.expansion:
             return False
-        return not b.endswith("-paper") or all(getattr(cfg, k) == v for k, v in _PAPER_SIZES.items()
+        return not b.endswith("-paper") or all(getattr(cfg, k) == v for k, v in PAPER_SETTINGS[b].items()
                                                if k not in REMEDY_FIELDS)
 
     return min(filter(candidate, BASES),
@@ -293,7 +358,8 @@ def _target_text(cfg: Config) -> str:
     if cfg.critic_target == "subset-min":
         return f"min of {cfg.target_subset} random"
     if cfg.critic_target == "truncated":
-        return f"{cfg.quantiles} quantiles, top {cfg.drop_quantiles}/critic dropped"
+        d = "d" if cfg.drop_quantiles_rule == "tqc-paper" else cfg.drop_quantiles
+        return f"{cfg.quantiles} quantiles, top {d}/critic dropped"
     return "single" if cfg.critics == 1 else cfg.critic_target
 
 
@@ -316,7 +382,7 @@ def listing() -> list[dict]:
     rows = []
     for algo_id in ("ddpg", "mddpg-3", "mddpg-5", "mmddpg-8-avg", "mmddpg-8-min", "mmddpg-8-avg1",
                     "td3", "td3-5", "td3-8-avg", "sac", "sac-8-avg", "redq", "redq-5-avg", "tqc", "tqc-8-avg",
-                    *MODEL_BASED):
+                    *REFERENCE_PROTOCOLS, *MODEL_BASED):
         spec = parse(algo_id)
         cfg = spec.config()
         rows.append({"id": spec.id, "family": spec.family, "critics": cfg.critics, "target": _target_text(cfg),

@@ -33,6 +33,7 @@ import torch
 from algorithms.buffer import ReplayBuffer, Windows
 from algorithms.config import Config
 from algorithms.learner import ActorCritic, UpdateStats
+from algorithms.tasks import for_task
 
 
 class Diverged(RuntimeError):
@@ -130,7 +131,7 @@ class Trainer:
         self.scaler = ActionScaler(space.low, space.high)
         obs_dim = int(np.prod(self.env.observation_space.shape))
         act_dim = int(np.prod(space.shape))
-        self.learner = make_learner(cfg, obs_dim, act_dim)
+        self.learner = make_learner(for_task(cfg, env_id), obs_dim, act_dim)  # per-task values (tasks.py)
         # Independent streams for sampling, acting and diagnostics (diagnostics never perturb learning).
         buffer_seed, act_seed, diag_seed = np.random.SeedSequence(cfg.seed).spawn(3)
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.total_steps), obs_dim, act_dim, seed=buffer_seed,

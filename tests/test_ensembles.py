@@ -91,7 +91,8 @@ def test_quantile_targets_through_the_kstep_machinery(mixture):
     assert q_hat_BK.shape == (len(trans), len(ks)) and target_BJ.shape == (len(trans), 4)
     for t in range(len(trans)):
         per_k = np.array([[ret + disc * x for x in kept] for ret, disc, _ in (hand_window(trans, t, k) for k in ks)])
-        want = per_k.mean(0) if mixture != "min" else per_k.min(0)
+        # min: the atoms of the backup with the smallest mean (BackupRule.combine), not an atom-wise min
+        want = per_k.mean(0) if mixture != "min" else per_k[per_k.mean(1).argmin()]
         np.testing.assert_allclose(target_BJ[t].numpy(), want, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(q_hat_BK[t].numpy(), per_k.mean(1), rtol=1e-5, atol=1e-5)
 
@@ -216,7 +217,16 @@ class EnsembleReference(ReferenceUpdate):
             else:
                 q_hat = torch.stack([t["returns"][:, j, None] + t["discount"][:, j, None] * v[:, i]
                                      for i, j in enumerate(cols)], 1)
-            target = q_hat.min(1).values if cfg.mixture == "min" else q_hat.mean(1)
+            if cfg.mixture != "min":
+                target = q_hat.mean(1)
+            elif q_hat.dim() == 2:
+                target = q_hat.min(1).values
+            else:  # atoms: per sample, the backup whose atoms have the smallest mean
+                target = torch.stack([q_hat[b, q_hat[b].mean(-1).argmin()] for b in range(len(q_hat))])
+        actor_now = (self.updates + 1) % cfg.policy_delay == 0
+        out = {"actor_loss": None}
+        if actor_now and cfg.actor_step_first:  # REDQ's order: the actor on the critics before their step
+            out["actor_loss"] = self.actor_update(s)
         if cfg.quantiles:
             tau = (torch.arange(cfg.quantiles) + 0.5) / cfg.quantiles
             critic_loss = 0.0
@@ -230,20 +240,10 @@ class EnsembleReference(ReferenceUpdate):
         critic_loss.backward()
         self.critic_opt.step()
         self.updates += 1
-        out = {"q_hat": q_hat if q_hat.dim() == 2 else q_hat.mean(-1), "target": target,
-               "critic_loss": critic_loss.item(), "actor_loss": None}
-        if self.updates % cfg.policy_delay == 0:
-            act, logp = self.sac_sample(s)
-            q = torch.stack([self.Z(self.q, c, s, act).mean(-1) for c in range(self.C)]).mean(0)
-            actor_loss = (self.log_alpha.detach().exp() * logp - q).mean()
-            self.actor_opt.zero_grad()
-            actor_loss.backward()
-            self.actor_opt.step()
-            alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-            self.alpha_opt.zero_grad()
-            alpha_loss.backward()
-            self.alpha_opt.step()
-            out["actor_loss"] = actor_loss.item()
+        out.update({"q_hat": q_hat if q_hat.dim() == 2 else q_hat.mean(-1), "target": target,
+                    "critic_loss": critic_loss.item()})
+        if actor_now and not cfg.actor_step_first:
+            out["actor_loss"] = self.actor_update(s)
         if self.updates % cfg.sync_every == 0 if cfg.sync_every else self.updates % cfg.policy_delay == 0:
             with torch.no_grad():
                 for net, tnet in zip(self.q, self.q_targ):
@@ -252,12 +252,29 @@ class EnsembleReference(ReferenceUpdate):
                             tp.copy_((1 - cfg.tau) * tp + cfg.tau * p)
         return out
 
+    def actor_update(self, s):
+        """One actor step on the mean of all critics' Q, then one temperature step; the actor loss."""
+        act, logp = self.sac_sample(s)
+        q = torch.stack([self.Z(self.q, c, s, act).mean(-1) for c in range(self.C)]).mean(0)
+        actor_loss = (self.log_alpha.detach().exp() * logp - q).mean()
+        self.actor_opt.zero_grad()
+        actor_loss.backward()
+        self.actor_opt.step()
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.alpha_opt.zero_grad()
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        return actor_loss.item()
+
 
 @pytest.mark.parametrize("algo_id, overrides", [
     ("redq", {"critics": "4", "policy_delay": "2"}),                 # actor every 2nd update, targets every update
     ("redq-3-avg", {"critics": "5", "target_subset": "3", "policy_delay": "2"}),
     ("tqc", {"critics": "3", "quantiles": "5", "drop_quantiles": "2"}),
     ("tqc-3-min", {"critics": "2", "quantiles": "4", "drop_quantiles": "1"}),
+    # REDQ's reference order (redq-paper): the actor steps on the critics before this update's critic step
+    ("redq", {"critics": "4", "policy_delay": "2", "actor_step_first": "true", "alpha": "1.0"}),
+    ("tqc", {"critics": "3", "quantiles": "5", "drop_quantiles": "2", "critic_hidden": "8,8,8"}),  # tqc-paper's
 ])
 def test_ensemble_update_equals_reference(algo_id, overrides):
     learner = learner_for(algo_id, **overrides)

@@ -53,6 +53,15 @@ def test_steve_weights_hand_computed():
     torch.testing.assert_close(target, torch.tensor([(2.0 * 0.5 + 5.0 * 1.0) / 1.5]))
 
 
+def test_steve_weights_are_inverse_variances_not_inverse_stds():
+    """T^0 samples {0, 4} (mean 2, var 4), T^1 {4, 6} (mean 5, var 1): w ∝ (1/4, 1) = (0.2, 0.8), target 4.4
+    (1/std would give (1/3, 2/3) and 4.0; variances of 0 and 1 cannot tell the two apart)."""
+    cand = torch.tensor([[0.0, 4.0], [4.0, 6.0]])[:, :, None]
+    target, w = steve_combine(cand, eps=0.0)
+    torch.testing.assert_close(w[:, 0], torch.tensor([0.2, 0.8]))
+    torch.testing.assert_close(target, torch.tensor([4.4]))
+
+
 class LinearModel:
     """A perfect ensemble for s' = 0.9 s, r = s, never terminating (scalar state, action ignored)."""
 

@@ -60,7 +60,7 @@ def test_ensemble_steps_equal_autograd(case):
 
     actor_grads = captured(learner.policy.opt)
     if hasattr(learner.policy, "alpha_opt"):
-        captured(learner.policy.alpha_opt)  # α stays as the actor step saw it
+        alpha_grads = captured(learner.policy.alpha_opt)  # α stays as the actor step saw it
     torch.manual_seed(5)
     learner.policy.improve(learner.critics, obs)
     torch.manual_seed(5)
@@ -69,6 +69,13 @@ def test_ensemble_steps_equal_autograd(case):
     if learner.cfg.policy == "gaussian":
         a, logp = learner.policy.actor(obs)
         loss = (learner.policy.alpha * logp - learner.critics.actor_value(obs, a)).mean()
+        # the temperature step: ∂/∂log α of −mean_B log α · (log π(a|s) + H̄), H̄ = −dim(A) here
+        policy = learner.policy
+        assert policy.target_entropy == -ACT
+        (want_alpha,) = torch.autograd.grad(-(policy.log_alpha * (logp.detach() + policy.target_entropy)).mean(),
+                                            policy.log_alpha)
+        assert len(alpha_grads) == 1 and len(alpha_grads[0]) == 1
+        torch.testing.assert_close(alpha_grads[0][0].reshape(()), want_alpha, rtol=1e-5, atol=1e-6)
     else:
         loss = -learner.critics.actor_value(obs, learner.policy.actor(obs)).mean()
     want_grads = torch.autograd.grad(loss, learner.policy.opt.params)

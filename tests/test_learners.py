@@ -15,7 +15,7 @@ from algorithms.backups import BackupRule, kstep_backups
 from algorithms.buffer import ReplayBuffer
 from algorithms.config import apply_overrides
 from algorithms.learner import ActorCritic
-from algorithms.registry import MODEL_BASED, listing, parse
+from algorithms.registry import MODEL_BASED, REFERENCE_PROTOCOLS, listing, parse
 from algorithms.trainer import ActionScaler, Trainer
 
 OBS, ACT, GAMMA = 3, 2, 0.9
@@ -130,6 +130,19 @@ def test_backup_rule_combine():
     # avg1: columns are ks = 2..4, so the mean of all three columns given
     torch.testing.assert_close(BackupRule(4, "avg1").combine(q), torch.tensor([3.0, 0.0]))
     torch.testing.assert_close(BackupRule(5).combine(q[:, 2:]), torch.tensor([6.0, 3.0]))
+
+
+def test_backup_rule_min_on_atoms_takes_the_backup_of_smallest_mean():
+    """Atoms (TQC) [B, K, J]: ``min`` takes each sample's backup whose atoms have the smallest mean, so
+    the target's mean is min_k of the backups' means (MMDDPG's min); an atom-wise min would be [0, 3],
+    mean 1.5, below both backups."""
+    atoms = torch.tensor([[[0.0, 10.0], [2.0, 3.0]],      # means 5, 2.5: the second
+                          [[-1.0, 1.0], [-4.0, 8.0]]])    # means 0, 2: the first
+    torch.testing.assert_close(BackupRule(2, "min").combine(atoms), torch.tensor([[2.0, 3.0], [-1.0, 1.0]]))
+    gen = torch.Generator().manual_seed(0)
+    atoms = torch.randn(50, 4, 6, generator=gen).sort(dim=-1).values * torch.rand(50, 4, 1, generator=gen) * 3
+    target = BackupRule(4, "min").combine(atoms)
+    torch.testing.assert_close(target.mean(-1), atoms.mean(-1).min(dim=1).values)
 
 
 def hand_tensors():
@@ -402,7 +415,8 @@ def test_action_scaler_keeps_the_env_shape_and_rejects_unbounded_spaces():
 
 SMOKE = ["total_steps=300", "start_steps=100", "update_after=100", "update_every=50", "eval_every=300",
          "eval_episodes=1", "batch_size=32", "hidden=64,64", "diag_every=50"]
-SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing() if r["id"] not in MODEL_BASED]  # those: test_expansion.py
+SMOKE_IDS = list(dict.fromkeys([r["id"] for r in listing()  # those: test_expansion.py, test_reference_protocols.py
+                                if r["id"] not in MODEL_BASED + REFERENCE_PROTOCOLS]
                                + ["mddpg-3", "td3-5", "sac-8-avg"]))
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from algorithms.config import CONFIG_SCHEMA, Config
+from algorithms.tasks import check_task
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,7 @@ def make_grid(algos: list[tuple[str, Config]], envs: list[str], seeds: list[int]
     specs: dict[str, RunSpec] = {}
     for env in envs:
         for algo, base in algos:
+            check_task(base, env)  # a per-task rule (redq-paper, tqc-paper) needs an env of a listed family
             for seed in seeds:
                 cfg = dataclasses.replace(base, seed=seed).to_dict()
                 run_id = run_id_for(algo, env, seed, cfg)
