@@ -247,6 +247,9 @@ def test_campaign_breakdown_moves_nested_instrument_time_out_of_the_phases():
     b = breakdown(20.0, stats, timed)
     assert (b["env_steps"], b["updates"], b["evaluation"]) == pytest.approx((4.0 - 0.5 - 0.1, 10.0 - 1.5 - 1.0, 3.0))
     assert b["instruments"] == pytest.approx(0.25 + 0.5 + 1.5 + 0.1 + 1.0)
+    parts = ("instruments_in_env_steps", "instruments_in_updates", "instruments_at_evaluations",
+             "instruments_flop_counter")
+    assert [b[k] for k in parts] == pytest.approx([0.5, 1.5, 0.25, 1.1]) and sum(b[k] for k in parts) == pytest.approx(b["instruments"])
     assert b["updates"] + b["env_steps"] + b["evaluation"] + b["everything_else"] == pytest.approx(20.0)
     assert sum(b[i] for i in ITEMS) == pytest.approx(b["everything_else"]) and b["unattributed"] >= 0
 

@@ -12,10 +12,15 @@ CAMPAIGN_HEAD = ["part", "seconds", "% of wall"]
 CAMPAIGN_PARTS = (("updates", "updates"), ("env_steps", "env steps + actions"),
                   ("evaluation", "evaluation episodes (their env steps + actions)"),
                   ("everything_else", "everything else"), ("instruments", "  instruments"),
+                  ("instruments_in_env_steps", "    in env steps (on_step)"),
+                  ("instruments_in_updates", "    in updates (on_update, diagnostic backups)"),
+                  ("instruments_at_evaluations", "    at evaluations (on_eval)"),
+                  ("instruments_flop_counter", "    FLOP counter's sampled calls"),
                   ("checkpoints", "  checkpoints"), ("db", "  database reads and writes"),
                   ("progress", "  progress events"), ("setup", "  setup (envs, learner, buffer)"),
                   ("unattributed", "  unattributed"), ("wall", "wall time"))
-"""The campaign breakdown's rows: (key of the breakdown, label); indented ones itemise everything else."""
+"""The campaign breakdown's rows: (key of the breakdown, label); indented ones itemise everything else (and
+the instruments)."""
 
 ALIGNED = {
     "sb3": ("Aligned hyperparameters (SB3 set explicitly, see `bench/measure/perf_sb3.py`): MLPs 300-300, batch "
@@ -55,14 +60,16 @@ def _value(x: float | None) -> str:
 
 
 def table_rows(rows: list[Case]) -> list[list[str]]:
-    return [[r.case, _value(r.ours_steps_per_s), r.baseline, _value(r.baseline_steps_per_s), f"{r.ratio:.2f}",
+    return [[r.case, _value(r.ours_steps_per_s), r.baseline, _value(r.baseline_steps_per_s),
+             f"{r.ratio:.3f}" if r.detail else f"{r.ratio:.2f}",
              ("≤ " if r.lower_is_better else "≥ ") + f"{r.target:g}", "yes" if r.met else "**no**"] for r in rows]
 
 
 def campaign_rows(breakdown: dict) -> list[list[str]]:
     """[label, seconds, % of wall] per part of a campaign breakdown (:data:`CAMPAIGN_PARTS`)."""
     wall = breakdown["wall"]
-    return [[label, f"{breakdown[key]:.2f}", f"{100 * breakdown[key] / wall:.1f}"] for key, label in CAMPAIGN_PARTS]
+    return [[label, f"{breakdown[key]:.2f}", f"{100 * breakdown[key] / wall:.1f}"] for key, label in CAMPAIGN_PARTS
+            if key in breakdown]
 
 
 def print_table(rows: list[Case], console, peak: float) -> None:

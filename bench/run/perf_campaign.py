@@ -11,7 +11,8 @@ the clock starts (as in the campaign's forkserver). Its wall time is split into
     evaluation    the evaluation episodes' own steps and actions (``Trainer.evaluate``)
     everything else = wall − the three above, itemised as
         instruments   the hooks' ``on_step``/``on_update``/``on_eval``/``on_diagnose``, the diagnostic
-                      backups (``Trainer.diagnose``) and the FLOP counter's sampled calls
+                      backups (``Trainer.diagnose``) and the FLOP counter's sampled calls (also given apart:
+                      ``instruments_in_env_steps``, ``_in_updates``, ``_at_evaluations``, ``_flop_counter``)
         checkpoints   ``save_checkpoint`` and the ``state_dict`` calls that fill it
         db            every read and write of the run database from the run's thread (``Store``)
         progress      the events sent to the live view
@@ -144,6 +145,8 @@ def breakdown(wall_s: float, stats: dict, timed: dict[str, float]) -> dict[str, 
            "evaluation": stats.get("total_s_evaluation", 0.0)}
     out["everything_else"] = wall_s - out["env_steps"] - out["updates"] - out["evaluation"]
     out["instruments"] = timed.get("instruments", 0.0) + in_env + in_upd + flops_env + flops_upd
+    out.update(instruments_in_env_steps=in_env, instruments_in_updates=in_upd,
+               instruments_at_evaluations=timed.get("instruments", 0.0), instruments_flop_counter=flops_env + flops_upd)
     for item in ("checkpoints", "db", "progress", "setup"):
         out[item] = timed.get(item, 0.0)
     out["unattributed"] = out["everything_else"] - sum(out[i] for i in ITEMS[:-1])
