@@ -89,4 +89,4 @@ nav:
       - Statistics and verdicts: explanation/statistics.md
       - Guarantees: explanation/guarantees.md
       - Performance: explanation/performance.md
-      - Departures from the paper: explanation/departures.md
+      - Departures from the papers: explanation/departures.md

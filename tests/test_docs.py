@@ -85,6 +85,17 @@ def test_the_teaser_quotes_the_makefiles_campaign_once_it_has_a_report(tmp_path)
     assert numbers.campaign(tmp_path) == "results/campaign"
 
 
+def test_the_make_run_excerpt_keeps_the_first_line_the_summary_and_the_first_table(tmp_path):
+    assert "is missing" in numbers.make_run(tmp_path, "README.md")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "make-run.txt").write_text(
+        "2 run(s): 2 to run\nestimate: x\n    done a__s0\n    done b__s0\n    done c__s0\nfinished: 3 done\n"
+        "Maximum average return\n┏━┓\n┃ T ┃\n└─┘\nFinal return\n┏━┓\nleaderboard: r/leaderboard.md\n")
+    assert numbers.make_run(tmp_path, "README.md").splitlines() == [
+        "```text", "$ make run", "2 run(s): 2 to run", "...", "    done b__s0", "    done c__s0", "finished: 3 done",
+        "Maximum average return", "┏━┓", "┃ T ┃", "└─┘", "...", "leaderboard: r/leaderboard.md", "```"]
+
+
 def test_the_cli_page_lists_every_command_and_hides_what_the_parser_hides():
     from bench.cli.parser import build_parser
 

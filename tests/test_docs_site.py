@@ -27,6 +27,7 @@ import pytest
 
 from bench.cli.docs import prose
 
+pytestmark = pytest.mark.xdist_group("docs-site")  # `make test` runs on 2 workers: one site build, one worker
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = ["index.html", "reference/cli.html", "explanation/remedies.html"]
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -102,20 +102,23 @@ def teaser(root: Path, page: str) -> str:
 
 
 def make_run(root: Path, page: str) -> str:
-    """An excerpt of what `make run` printed (``results/make-run.txt``): its first lines, the last runs done
-    and the leaderboard it ends with."""
+    """An excerpt of what `make run` printed (``results/make-run.txt``): its first line, the last runs done, the
+    summary, the first leaderboard table and where the leaderboard was written."""
     text = read(root, TRANSCRIPT)
     if text is None:
         return f"(`{TRANSCRIPT}` is missing: `make docs-transcript` captures it.)"
     lines = [line.rstrip() for line in text.splitlines() if line.strip()]
-    head = [line for line in lines[:2] if not line.startswith("make")]
-    board = next((i for i, line in enumerate(lines) if line.startswith("Maximum average return")), len(lines))
-    finished = next((i for i, line in enumerate(lines) if line.startswith("finished:")), board)
-    done = [line for line in lines[:finished] if line.strip().startswith("done ")][-3:]
-    tail = lines[finished:board] + lines[board:board + 12]
-    last = [line for line in lines[board + 12:] if line.startswith("leaderboard:")]
-    body = head + (["..."] if done else []) + done + tail + (["..."] + last if last else [])
-    return "```text\n$ make run\n" + "\n".join(body) + "\n```"
+    finished = next((i for i, line in enumerate(lines) if line.startswith("finished:")), len(lines))
+    done = [line for line in lines[:finished] if line.lstrip().startswith("done ")][-2:]
+    board = []
+    for line in lines[finished + 1:]:
+        if board and not line.startswith(tuple("┏┃┡│└├╇┣")):
+            break
+        if board or line.startswith("Maximum average return"):
+            board.append(line)
+    written = [line for line in lines if line.startswith("leaderboard:")]
+    body = lines[:1] + ["..."] * bool(done) + done + lines[finished:finished + 1] + board + ["..."] * bool(written)
+    return "```text\n$ make run\n" + "\n".join(body + written[-1:]) + "\n```"
 
 
 def _generated_line(text: str) -> str | None:

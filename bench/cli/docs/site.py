@@ -8,13 +8,16 @@
   right on a repository page, where they are relative paths in the repository; MkDocs knows only ``docs/``.
   :func:`on_page_markdown` checks that each such target exists (a missing one is a warning, so
   ``mkdocs build --strict`` fails on it) and points the link at a copy of the file in the site
-  (``_repo/<path>``, written by :func:`on_post_build`), or at ``repo_url`` when the config sets one.
+  (``_repo/<path>``, written by :func:`on_post_build`: a Markdown file rendered as a plain HTML page, with the
+  images it shows; a text file as a page of its text; an image as it is), or at ``repo_url`` when the config
+  sets one.
 * :class:`RstRoles` turns the docstrings' reStructuredText roles (``:class:`Store```, ``:func:`~a.b```)
   into Markdown code spans before mkdocstrings renders them.
 """
 
 from __future__ import annotations
 
+import html
 import logging
 import os
 import re
@@ -67,7 +70,8 @@ def _rewrite(markdown: str, page, config, files) -> str:
             return m.group(0)
         else:
             _linked.add(rel)
-            url = os.path.relpath(f"{COPY}/{rel}", Path(page.file.dest_uri).parent.as_posix()).replace(os.sep, "/")
+            url = os.path.relpath(f"{COPY}/{_copy_name(rel)}", Path(page.file.dest_uri).parent.as_posix())
+            url = url.replace(os.sep, "/")
         return f"{m.group(1)}{url}{'#' + anchor if anchor else ''}{m.group(3)}"
 
     out, last = [], 0
@@ -82,12 +86,45 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
     return _rewrite(markdown, page, config, files)
 
 
+IMAGES = (".png", ".svg", ".jpg", ".jpeg", ".gif")
+
+
+def _copy_name(rel: str) -> str:
+    """Where the site keeps repository file ``rel`` under ``_repo/``: images as they are, the rest as HTML."""
+    return rel if rel.lower().endswith(IMAGES) else rel.removesuffix(".md") + ".html"
+
+
+def _page(title: str, body: str) -> str:
+    return (f"<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
+            "<style>body{font:15px/1.5 sans-serif;max-width:70em;margin:2em auto;padding:0 1em}"
+            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}img{max-width:100%}"
+            f"pre{{overflow:auto;background:#f6f6f6;padding:1em}}</style></head><body>\n{body}\n</body></html>\n")
+
+
+def _render(root: Path, site: Path, rel: str) -> None:
+    """Write repository file ``rel`` into the site's ``_repo/`` (a Markdown file with the images it embeds)."""
+    src, dest = root / rel, site / COPY / _copy_name(rel)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if rel.lower().endswith(IMAGES):
+        shutil.copyfile(src, dest)
+    elif rel.endswith(".md"):
+        import markdown
+
+        body = markdown.markdown(src.read_text(), extensions=["tables", "fenced_code"])
+        for image in re.findall(r'<img[^>]*src="([^":]+)"', body):
+            found = (src.parent / image).resolve()
+            if found.is_file() and found.is_relative_to(root):
+                (dest.parent / image).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(found, dest.parent / image)
+        dest.write_text(_page(rel, body))
+    else:
+        dest.write_text(_page(rel, f"<h1>{html.escape(rel)}</h1>\n<pre>{html.escape(src.read_text())}</pre>"))
+
+
 def on_post_build(config) -> None:
     root, site = _root(config), Path(config.site_dir)
     for rel in sorted(_linked):
-        target = site / COPY / rel
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(root / rel, target)
+        _render(root, site, rel)
     _linked.clear()
 
 
