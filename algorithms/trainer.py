@@ -77,6 +77,19 @@ def block_rows(w: Windows, start: int, stop: int) -> Windows:
     return Windows(**{f.name: getattr(w, f.name)[start:stop] for f in dataclasses.fields(Windows)})
 
 
+@dataclasses.dataclass
+class EvalEpisode:
+    """The first episode of evaluation ``index``: what the Monte-Carlo bias instrument compares Q with."""
+
+    index: int
+    states: np.ndarray
+    """[T, O] float32: s_0 … s_{T−1}, the state before each step."""
+    rewards: np.ndarray
+    """[T] float64: r_0 … r_{T−1}."""
+    terminated: bool
+    """The episode ended by termination (G needs no tail), not by the time limit."""
+
+
 class Aggregator:
     """Means of update stats between two evaluations."""
 
@@ -147,6 +160,7 @@ class Trainer:
         self.evals = 0
         self.agg = Aggregator()
         self.train_returns: list[float] = []
+        self.last_eval_episode: EvalEpisode | None = None
         self.obs, _ = self.env.reset(seed=cfg.seed)
         self.ep_return, self.ep_len = 0.0, 0
 
@@ -243,19 +257,29 @@ class Trainer:
 
     # -- evaluation ---------------------------------------------------------------------
     def evaluate(self) -> tuple[np.ndarray, np.ndarray]:
-        """``eval_episodes`` deterministic episodes; returns (returns [E], lengths [E])."""
+        """``eval_episodes`` deterministic episodes; returns (returns [E], lengths [E]).
+
+        The first episode's states [T, O], rewards [T] and termination flag are kept in
+        :attr:`last_eval_episode` (the Monte-Carlo bias instrument reads them instead of replaying it)."""
         cfg = self.cfg
         returns, lengths = [], []
         # Reseeded from (seed, evaluation index) so a resumed run evaluates on the same starts.
         seed = self.eval_seed(self.evals)
         for ep in range(cfg.eval_episodes):
             obs, _ = self.eval_env.reset(seed=seed if ep == 0 else None)
-            done, total, length = False, 0.0, 0
+            done, total, length, term = False, 0.0, 0, False
+            states, rewards = [], []
             while not done:
+                if ep == 0:
+                    states.append(np.array(obs, dtype=np.float32).reshape(-1))
                 obs, r, term, trunc, _ = self.eval_env.step(self.scaler.to_env(self.learner.act(obs)))
                 total += float(r)
                 length += 1
                 done = term or trunc
+                if ep == 0:
+                    rewards.append(float(r))
+            if ep == 0:
+                self.last_eval_episode = EvalEpisode(self.evals, np.stack(states), np.asarray(rewards), bool(term))
             returns.append(total)
             lengths.append(length)
         self.evals += 1

@@ -151,6 +151,23 @@ def exact_critic(horizon: float = math.inf):
     return lambda obs, act: closed_form(np.minimum(obs[:, 1], horizon) - obs[:, 0])
 
 
+def test_bias_reads_the_evaluation_episode_and_steps_no_env_of_its_own(monkeypatch):
+    """The bias instrument takes the evaluation's first episode from the trainer: it makes no env and no step."""
+    import suites
+
+    env_id = register("OverbenchCountdownBias-v0", limit=100, lo=20, hi=30)
+    inst = OverestimationInstrument(InstrumentConfig(expansion=False))
+    trainer = small_trainer(env_id, hooks=(inst,))
+    made = []
+    monkeypatch.setattr(suites, "make_env", lambda *a, **k: made.append(a) or pytest.fail("a new env"))
+    rows = trainer.train()
+    ep = trainer.last_eval_episode
+    assert made == [] and ep.index == trainer.evals - 1 and rows[-1]["bias_mean"] is not None
+    assert ep.states.shape == (len(ep.rewards), 2) and ep.rewards.sum() == pytest.approx(rows[-1]["eval_return"])
+    trainer.close()
+    inst.close()
+
+
 def test_exact_critic_has_zero_bias():
     env_id = register("OverbenchCountdownBias-v0", limit=100, lo=20, hi=30)
     inst = OverestimationInstrument(InstrumentConfig(expansion=False))
@@ -339,15 +356,15 @@ def test_training_is_bit_identical_with_the_instrument(env_id, algo):
         assert row["exp_count"] > 0 and row["exp_gap_1"] == 0.0 and f"exp_gap_{n}" in row
         assert f"exp_gap_{n + 1}" not in row
         assert row["bias_mean"] is not None and "diag_mix_min" in row and row["instr_seconds"] > 0
-    # the bias replays exactly the evaluation's first episode (eval_episodes = 1)
+    # the bias reads exactly the evaluation's first episode (eval_episodes = 1)
     assert inst.last_episode["rewards"].sum() == pytest.approx(rows[-1]["eval_return"], abs=1e-9)
-    # the rest of the replayed episode is the rollout of μ from a snapshot at s_i (tail rule)
-    from suites import restore, snapshot
+    # the rest of the evaluation episode is the rollout of μ from a snapshot at s_i (tail rule)
+    from suites import make_env, restore, snapshot
 
     def act(obs):
         return trainer.scaler.to_env(trainer.learner.act(np.asarray(obs, np.float32)))
 
-    env, ep = inst.probe_env, inst.last_episode
+    env, ep = make_env(trainer.env_id, max_episode_steps=trainer.cfg.max_episode_steps or None), inst.last_episode
     obs, _ = env.reset(seed=trainer.eval_seed(trainer.evals - 1))
     for _ in range(int(ep["indices"][1])):
         obs, *_ = env.step(act(obs))
@@ -360,6 +377,7 @@ def test_training_is_bit_identical_with_the_instrument(env_id, algo):
         rewards.append(r)
         done = term or trunc
     assert discounted_returns(np.asarray(rewards), 0.99)[0] == pytest.approx(ep["g"][1], rel=1e-9)
+    env.close()
     trainer.close()
     inst.close()
 

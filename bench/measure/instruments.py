@@ -22,9 +22,9 @@
    ``exp_count`` (transitions used). Both use the same bootstrap V'(s) = the learner's
    ``policy.bootstrap_value`` (target networks; TD3 smoothing noise drawn from a common, forked
    torch stream so k = 1 agrees exactly).
-4. True bias (TD3 paper, Fig. 1 methodology): the first episode of this evaluation is replayed in a
-   probe env (same reset seed, same deterministic policy: the same states); at ``bias_states``
-   states s_i of it, the discounted Monte-Carlo return G_i of μ is compared with Q_1(s_i, μ(s_i)):
+4. True bias (TD3 paper, Fig. 1 methodology): the first episode of this evaluation, as the trainer
+   kept it (:attr:`algorithms.trainer.Trainer.last_eval_episode`: its states and rewards, no second
+   rollout); at ``bias_states`` states s_i of it, the discounted Monte-Carlo return G_i of μ is compared with Q_1(s_i, μ(s_i)):
    ``bias_mean``/``bias_std`` of Q − G, ``bias_rel_mean``/``bias_rel_std`` of (Q − G)/|mean G|,
    ``q_eval_mean``, ``mc_return_mean``, ``mc_tail_steps`` (mean steps each G covers),
    ``mc_truncated`` (1 if the episode ended at the time limit) and ``mc_tail_weight`` (mean γ^tail
@@ -43,7 +43,7 @@ elapsed-step counter, so a rollout from it ends at the same step). At the limit 
 no bootstrap, nothing added beyond it. To keep that cut small, in an episode that ended at the limit
 only states with at least min(⌈log(bias_tail_tol)/log γ⌉, L/2) steps left are used (459 steps at
 γ = 0.99, tol = 0.01: the left-out tail weighs ≤ 1%); in an episode that terminated every state is
-used. Because the env and μ are deterministic, the rest of the replayed episode *is* the rollout of
+used. Because the env and μ are deterministic, the rest of the evaluation episode *is* the rollout of
 μ from a snapshot at s_i (tests/test_instruments.py checks this), so no extra rollout is needed.
 
 Restore approach: ``suites.restore`` only restores into the env (PyBullet connection / MuJoCo model)
@@ -97,7 +97,7 @@ class InstrumentConfig:
     bias: bool = True
     """Record the bias Q − G against Monte-Carlo returns."""
     bias_states: int = 10
-    """States of the replayed evaluation episode at which Q and G are compared."""
+    """States of the evaluation's first episode at which Q and G are compared."""
     bias_tail_tol: float = 0.01
     """In an episode cut by the time limit use only states whose tail covers ≥ log(tol)/log γ steps."""
     every: int = 1
@@ -136,10 +136,9 @@ class OverestimationInstrument:
         self.reservoir: Reservoir | None = None
         self.agg = Aggregator()
         self.unsupported = False
-        self.probe_env = None
         self.seconds = 0.0
         self.last_episode: dict | None = None
-        """The replayed evaluation episode of the last bias measurement (rewards, length, ...)."""
+        """The evaluation episode of the last bias measurement (rewards, indices, states, q, g)."""
 
     # -- checkpoints ----------------------------------------------------------------------
     def state_dict(self) -> dict | None:
@@ -267,33 +266,24 @@ class OverestimationInstrument:
         return out
 
     # -- bias against Monte-Carlo returns -------------------------------------------------
-    def _probe(self, trainer):
-        if self.probe_env is None:
-            from suites import make_env
-
-            self.probe_env = make_env(trainer.env_id, max_episode_steps=trainer.cfg.max_episode_steps or None)
-        return self.probe_env
-
     def bias(self, trainer) -> dict[str, float | None]:
-        """Replay this evaluation's first episode; compare Q_1(s, μ(s)) with G at chosen states."""
+        """This evaluation's first episode (kept by the trainer, not replayed): Q_1(s, μ(s)) against G at
+        chosen states."""
         cfg, learner = trainer.cfg, trainer.learner
-        env = self._probe(trainer)
-        obs, _ = env.reset(seed=trainer.eval_seed(trainer.evals - 1))
-        states, rewards, done, terminated = [], [], False, False
-        while not done:
-            states.append(np.asarray(obs, dtype=np.float32).reshape(-1))
-            obs, r, term, trunc, _ = env.step(trainer.scaler.to_env(learner.act(states[-1])))
-            rewards.append(float(r))
-            done, terminated = bool(term or trunc), bool(term)
+        episode = trainer.last_eval_episode
+        if episode is None or episode.index != trainer.evals - 1:
+            raise RuntimeError("the bias instrument reads the first episode of the last evaluation: "
+                               "call trainer.evaluate() first")
+        states, rewards, terminated = episode.states, episode.rewards, episode.terminated
         g = discounted_returns(np.asarray(rewards), cfg.gamma)
         idx = bias_state_indices(len(rewards), terminated, self.config.bias_states, cfg.gamma,
                                  self.config.bias_tail_tol)
-        s = np.stack(states)[idx]
+        s = states[idx]
         with torch.no_grad():
             a = learner.policy.act(torch.from_numpy(s)).numpy()
         q = learner.q_values(s, a)
         tail = len(rewards) - idx
-        self.last_episode = {"rewards": np.asarray(rewards), "terminated": terminated, "indices": idx,
+        self.last_episode = {"rewards": rewards, "terminated": terminated, "indices": idx,
                              "states": s, "q": q, "g": g[idx]}
         return {
             **bias_stats(q, g[idx]),
@@ -303,9 +293,6 @@ class OverestimationInstrument:
         }
 
     def close(self) -> None:
-        if self.probe_env is not None:
-            self.probe_env.close()
-            self.probe_env = None
         if self.reservoir is not None:
             self.reservoir.items.clear()
 
