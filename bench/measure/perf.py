@@ -12,7 +12,8 @@ Cases (each one ratio against its baseline; ``met`` = ratio ≥ target, memory, 
     <algo> / <algo>@update_every=1   env steps/s after the random start phase, vs the peer (:data:`PEERS`:
                                      SB3 at train_freq 1 for both rows, target 2.0, mmddpg-8-avg 1.2;
                                      SBX at train_freq = update_every, 50 and 1, JIT warm-up untimed,
-                                     target 1.0, mmddpg-8-avg 0.6; n-step cases vs the peer's DDPG n_steps=8)
+                                     target 1.5 (1.3 at update_every=1), mmddpg-8-avg 1.0 (0.9); n-step cases
+                                     vs the peer's DDPG n_steps=8)
     ddpg update / td3 update         FLOP/s of learner.update on pre-drawn batches ÷ the single-core
                                      matmul peak measured in the same process (target 0.6)
     acting                           learner.explore calls/s ÷ 20 000/s (= 0.05 ms each; target 1.0)
@@ -44,15 +45,17 @@ class Peer:
     algo: str
     n_steps: int
     target: float
+    target_every_step: float | None = None
+    """The target of the ``@update_every=1`` row, where it differs (SBX: 1.3 against 1.5)."""
 
 
 PEERS: dict[str, dict[str, Peer]] = {
     "sb3": {"ddpg": Peer("ddpg", "ddpg", 1, 2.0), "td3": Peer("td3", "td3", 1, 2.0), "sac": Peer("sac", "sac", 1, 2.0),
             "mddpg-8": Peer("mddpg-8", "ddpg", 8, 2.0), "mmddpg-8-avg": Peer("mmddpg-8-avg", "ddpg", 8, 1.2)},
     # SBX's TQC has two critics (fixed in its code): overbench's side runs its TQC with two as well
-    "sbx": {"ddpg": Peer("ddpg", "ddpg", 1, 1.0), "td3": Peer("td3", "td3", 1, 1.0), "sac": Peer("sac", "sac", 1, 1.0),
-            "tqc": Peer("tqc+critics=2", "tqc", 1, 1.0), "mddpg-8": Peer("mddpg-8", "ddpg", 8, 1.0),
-            "mmddpg-8-avg": Peer("mmddpg-8-avg", "ddpg", 8, 0.6)},
+    "sbx": {"ddpg": Peer("ddpg", "ddpg", 1, 1.5, 1.3), "td3": Peer("td3", "td3", 1, 1.5, 1.3),
+            "sac": Peer("sac", "sac", 1, 1.5, 1.3), "tqc": Peer("tqc+critics=2", "tqc", 1, 1.5, 1.3),
+            "mddpg-8": Peer("mddpg-8", "ddpg", 8, 1.5, 1.3), "mmddpg-8-avg": Peer("mmddpg-8-avg", "ddpg", 8, 1.0, 0.9)},
 }
 """``--against`` → case → :class:`Peer`. SB3 is timed at ``train_freq=1`` only (its updates cost the same in
 any block size); SBX at ``train_freq`` = overbench's ``update_every`` (50, then 1), since SBX runs a block of
@@ -289,7 +292,8 @@ def peer_jobs(against: str, cases: list[str], env_id: str, steps: int,
             ours = f"{p.ours}@{ue}"
             jobs[ours] = ("bench.measure.perf", {"kind": "ours", "algo": p.ours, "env_id": env_id, "steps": steps,
                                                  "warmup": warmup, "update_every": ue})
-            pairs.append(Pair(p.ours + suffix, ours, base, label, p.target))
+            target = p.target if ue is None or p.target_every_step is None else p.target_every_step
+            pairs.append(Pair(p.ours + suffix, ours, base, label, target))
     return jobs, pairs
 
 
