@@ -192,7 +192,7 @@ def test_a_page_renders_its_title_without_console_errors_and_its_links_resolve(p
         (folder / (page.replace("/", "_").removesuffix(".html") + ".png")).write_bytes(
             base64.b64decode(seen["screenshot"]))
     source = (ROOT / "docs" / page.removesuffix(".html")).with_suffix(".md").read_text()
-    heading = source.splitlines()[0].removeprefix("# ").strip()
+    heading = next(line for line in source.splitlines() if line.startswith("# ")).removeprefix("# ").strip()
     assert seen["h1"].replace("¶", "").strip() == heading, f"{page}: heading {seen['h1']!r}, not {heading!r}"
     assert seen["title"] == "overbench" or seen["title"].endswith(" - overbench"), seen["title"]
     assert seen["errors"] == [], f"{page}: console errors: {seen['errors']}"
