@@ -71,9 +71,14 @@ def test_figures_have_titles_units_and_the_caption_of_the_band(results):
 
 
 def test_colours_are_fixed_and_stable():
-    assert plots.color("ddpg") == "#1f77b4" and plots.color("MMDDPG-8-avg") == "#d62728"
+    """bench plot draws with the report's one colour map (bench.report.palette)."""
+    from bench.report import instrument_plots, palette
+
+    assert plots.color is palette.color and plots.COLORS is palette.COLORS is instrument_plots.DEFAULT_COLORS
+    assert plots.color("ddpg") == "#0072B2" and plots.color("MMDDPG-8-avg") == "#D55E00"  # Okabe-Ito
     assert plots.color("td3-5-avg") == plots.color("td3-5-avg") in plots.FALLBACK
     assert len({plots.color(a) for a in plots.COLORS}) == len(plots.COLORS)
+    assert instrument_plots._color_map(["ddpg", "redq"], {}) == {"ddpg": "#0072B2", "redq": palette.COLORS["redq"]}
 
 
 def test_plot_without_database_is_bad_input(tmp_path, capsys):

@@ -21,9 +21,8 @@ from pathlib import Path
 import pandas as pd
 from matplotlib.figure import Figure
 
-DEFAULT_COLORS = {"ddpg": "#1f77b4", "mddpg-5": "#2ca02c", "mmddpg-8-avg": "#d62728", "td3": "#ff7f0e",
-                  "sac": "#9467bd"}
-_CYCLE = ["#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf", "#aec7e8", "#ffbb78", "#98df8a"]
+from bench.report.palette import COLORS as DEFAULT_COLORS
+from bench.report.palette import color as _palette_color
 
 
 def _slug(text: str) -> str:
@@ -31,10 +30,7 @@ def _slug(text: str) -> str:
 
 
 def _color_map(algos: list[str], colors: dict[str, str]) -> dict[str, str]:
-    out, spare = {}, iter(_CYCLE * 4)
-    for algo in algos:
-        out[algo] = colors.get(algo) or DEFAULT_COLORS.get(algo) or next(spare)
-    return out
+    return {algo: colors.get(algo) or _palette_color(algo) for algo in algos}
 
 
 def _curve(ax, sub: pd.DataFrame, column: str, color: str, label: str | None, **style) -> bool:
@@ -153,8 +149,8 @@ def _bias(env: str, sub: pd.DataFrame, cmap: dict, out: Path) -> Path | None:
 def plot_instruments(frame: pd.DataFrame, out_dir: Path, colors: dict[str, str]) -> list[Path]:
     """Write the instrument figures of every env in ``frame`` to ``out_dir``; return their paths.
 
-    ``colors`` maps algorithm ids to matplotlib colors (missing ones: :data:`DEFAULT_COLORS`, then a
-    fixed cycle). Figures whose columns are absent or all-null are skipped.
+    ``colors`` maps algorithm ids to matplotlib colors (missing ones: :mod:`bench.report.palette`'s).
+    Figures whose columns are absent or all-null are skipped.
     """
     out_dir = Path(out_dir)
     if frame.empty or "env" not in frame:

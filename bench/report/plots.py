@@ -9,14 +9,13 @@
 * the overestimation-instrument figures of :mod:`bench.report.instrument_plots`.
 
 Each figure is written as PNG and SVG. Every algorithm has one colour in every figure
-(:func:`color`). Output is deterministic: no dates or versions in the metadata, a fixed SVG hash salt.
+(:mod:`bench.report.palette`). Output is deterministic: no dates or versions in the metadata, a fixed SVG hash salt.
 """
 
 from __future__ import annotations
 
 import os
 import re
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -25,38 +24,13 @@ import numpy as np
 from bench.report import model, stats
 from bench.report.aggregate import Aggregates, aggregates
 from bench.report.instrument_plots import plot_instruments
-
-COLORS = {
-    "ddpg": "#1f77b4",
-    "mddpg-5": "#2ca02c",
-    "mmddpg-8-avg": "#d62728",
-    "td3": "#ff7f0e",
-    "sac": "#9467bd",
-    "mddpg-3": "#8c564b",
-    "mmddpg-8-min": "#e377c2",
-    "mmddpg-8-avg1": "#7f7f7f",
-}
-"""Fixed colours of the registry's named algorithms."""
-
-FALLBACK = ["#bcbd22", "#17becf", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94",
-            "#f7b6d2", "#dbdb8d", "#9edae5", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173"]
-"""Colours for any other algorithm id, picked by a stable hash (CRC-32) of the id."""
+from bench.report.palette import COLORS, FALLBACK, color, colors  # noqa: F401 - the one colour map, re-exported
 
 FORMATS = ("png", "svg")
 DPI = 110
 RC = {"svg.hashsalt": "overbench", "svg.fonttype": "path", "font.size": 10, "axes.grid": True,
       "grid.alpha": 0.3, "axes.spines.top": False, "axes.spines.right": False}
 METADATA = {"png": {"Software": None}, "svg": {"Date": None, "Creator": None}}
-
-
-def color(algo: str) -> str:
-    """The colour of ``algo`` in every figure: :data:`COLORS`, else a CRC-32-picked :data:`FALLBACK`."""
-    key = algo.lower()
-    return COLORS.get(key) or FALLBACK[zlib.crc32(key.encode()) % len(FALLBACK)]
-
-
-def colors(algos) -> dict[str, str]:
-    return {a: color(a) for a in sorted(algos)}
 
 
 def safe_name(text: str) -> str:

@@ -148,7 +148,11 @@ def stratified_bootstrap_ci(
     point = float(statistic(arr))
     if arr.shape[0] == 1:
         return point, point, point
-    replicates = np.array([statistic(s) for s in _stratified_resample(arr, reps, rng)], dtype=float)
+    resampled = _stratified_resample(arr, reps, rng)  # [reps, runs, tasks]
+    if statistic is mean_score:  # the same replicates, computed at once
+        replicates = resampled.mean(axis=(1, 2))
+    else:
+        replicates = np.array([statistic(s) for s in resampled], dtype=float)
     lo, hi = _percentile_interval(replicates, confidence)
     return point, lo, hi
 
@@ -304,3 +308,34 @@ def mean_and_half_std_band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     mean_e = arr.mean(axis=0)
     half_std_e = 0.5 * arr.std(axis=0, ddof=0)
     return mean_e, mean_e - half_std_e, mean_e + half_std_e
+
+
+def mean_ci_band(
+    curves: np.ndarray,
+    *,
+    reps: int = 2000,
+    confidence: float = 0.95,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Seed-mean learning curve with a bootstrap percentile CI of the mean at each evaluation.
+
+    Each of ``reps`` replicates redraws the seeds (rows) with replacement, the same draw for every
+    evaluation (a seed's curve stays whole), and takes the mean per evaluation.
+
+    Args:
+        curves: ``[seeds, evals]``.
+        reps, confidence, rng: as in :func:`stratified_bootstrap_ci`.
+
+    Returns:
+        ``(mean, lo, hi)``, each ``[evals]``; with one seed ``lo = hi = mean`` (nothing to resample).
+    """
+    arr = _as_array(curves, "curves", ndim=2)
+    _check_interval_args(reps, confidence, rng)
+    mean_e = arr.mean(axis=0)
+    if arr.shape[0] == 1:
+        return mean_e, mean_e.copy(), mean_e.copy()
+    rows = rng.integers(0, arr.shape[0], size=(reps, arr.shape[0]))  # [reps, seeds]
+    replicates = arr[rows].mean(axis=1)  # [reps, evals]
+    alpha = 1.0 - confidence
+    lo, hi = np.percentile(replicates, [100.0 * alpha / 2, 100.0 * (1.0 - alpha / 2)], axis=0)
+    return mean_e, lo, hi

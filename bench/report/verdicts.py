@@ -169,7 +169,8 @@ def per_run(frame: pd.DataFrame, column: str, part: str = "all") -> pd.DataFrame
     if column not in frame or not len(frame):
         return pd.DataFrame(columns=cols)
     rows = []
-    for (rid, algo, env, seed), g in frame.dropna(subset=[column]).groupby(["run_id", "algo", "env", "seed"]):
+    narrow = frame[["run_id", "algo", "env", "seed", "step", column]].dropna(subset=[column])  # not a wide copy
+    for (rid, algo, env, seed), g in narrow.groupby(["run_id", "algo", "env", "seed"]):
         v = g.sort_values("step")[column].to_numpy(dtype=float)
         third = max(1, len(v) // 3)
         v = v[:third] if part == "early" else v[-third:] if part == "late" else v
