@@ -505,20 +505,22 @@ def test_numbers_trace_to_the_database(campaign):
 
 @ON_ONE_WORKER
 def test_readme_skeleton(campaign):
-    readme = campaign["readme"]
-    for heading in ("## What was run", "## Machine", "## Time taken", "## Findings", "## Leaderboard", "## Figures",
-                    "## Published numbers"):
+    """--readme writes the report: its sections, and beside the database PROVENANCE.md, the open data, figures."""
+    readme, out = campaign["readme"], campaign["out"]
+    assert readme.startswith("# overbench results at 400 environment steps")
+    for heading in ("## The claims one by one", "## Learning curves", "## Per-task results", "## Published numbers",
+                    "## Hyperparameters", "## Open data", "## Completeness"):
         assert heading in readme
-    assert "CPU-hours over 8 run(s)" in readme and "res/findings.md" in readme and "res/leaderboard.md" in readme
-    # the across-task tables sit beside their claims' rows; the per task x algorithm cells only in findings.md
-    for name in findings.README_TABLES:
-        assert findings.TABLE_CAPTIONS[name] in readme and findings.TABLE_CAPTIONS[name] in campaign["md"]
-    assert findings.CELL_CAPTION in campaign["md"] and findings.CELL_CAPTION not in readme
+    assert "CPU-hours" in readme.split("## ")[0] and "res/findings.md" in readme and "res/PROVENANCE.md" in readme
+    assert (out / "PROVENANCE.md").is_file() and (out / "series.csv.gz").is_file()
+    assert (out / "figures" / "curves_return.png").is_file()
+    assert "claim 1: Multi-step backups are smaller" in campaign["findings"]  # the report's verdicts on the console
+    assert findings.CELL_CAPTION in campaign["md"]  # the per task x algorithm cells stay in findings.md
 
 
 @ON_ONE_WORKER
 def test_readme_counts_the_runs_against_the_plan(campaign):
-    """--plan-*: planned cells, scored counts from the DB, the missing ones named; leaderboard and notes inlined."""
+    """--plan-*: planned cells, scored counts from the DB, the missing ones named; NOTES.md is not the report's."""
     tmp, out = campaign["tmp"], campaign["out"]
     (out / "NOTES.md").write_text("A hand-written reading.\n")
     readme = tmp / "planned" / "README.md"
@@ -531,10 +533,9 @@ def test_readme_counts_the_runs_against_the_plan(campaign):
     assert "3 tasks × 2 algorithms × 3 seeds = 18 runs; **4 of them scored**" in text
     assert "| Pendulum-v1 | **2/3** | **2/3** |" in text and "| MountainCarContinuous-v0 | **0/3** | **0/3** |" in text
     assert "the campaign is **not complete**" in text and "ddpg on 3 task(s)" in text
-    assert "## Reading the results (hand-written)\n\nA hand-written reading." in text
-    assert "### (3) MMDDPG(8-avg) beats DDPG" in text and "| statement | estimate [95% CI] |" in text
-    if (out / "leaderboard.md").exists():
-        assert "### Maximum average return" in text
+    assert "A hand-written reading." not in text and "8 scored runs (4 of the 18 planned)" in text
+    assert "### Claim 5: MMDDPG(8-avg) beats DDPG in return" in text
+    assert "| subject | tasks tested | estimate [95% CI] |" in text
 
 
 def test_plan_lines_by_hand():

@@ -58,7 +58,6 @@ def findings_plan(args):
 
 def cmd_findings(args, console: Console) -> int:
     from bench.report import findings
-    from bench.report import readme as results_readme
     from bench.run.storage import Store
 
     db = args.db or default_db(args.out)
@@ -74,13 +73,16 @@ def cmd_findings(args, console: Console) -> int:
     file = sqlite_file(db)
     packed = packed_path(file).name if file and packed_path(file).exists() else None  # a committed campaign
     path, report = findings.write(Store(db), args.out, _safe_url(db), packed)
-    for f in report.findings:
+    for f in [] if args.readme else report.findings:  # with --readme, the report's verdicts instead
         console.print(f"({f.number}) {f.claim}: [bold]{f.verdict_text}[/]", soft_wrap=True)
     written = [str(path)]
-    if args.readme:
-        readme = Path(args.readme)
-        readme.parent.mkdir(parents=True, exist_ok=True)
-        readme.write_text(results_readme.render_readme(report, readme, Path(args.out), path, plan))
-        written.append(str(readme))
+    if args.readme:  # the report: README, figures/, PROVENANCE.md and the open data beside the database
+        from bench.report import campaign_report
+
+        files, verdicts = campaign_report.write(report, Store(db), Path(args.readme), Path(args.out),
+                                                path, plan)
+        for v in verdicts:
+            console.print(f"claim {v.key}: {v.claim}: [bold]{v.word}[/]", soft_wrap=True)
+        written += [str(f) for f in files[:3]] + [f"{len(files) - 3} figure(s) in {Path(args.out) / 'figures'}"]
     console.print("written: " + ", ".join(written))
     return 0
