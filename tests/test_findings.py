@@ -545,6 +545,10 @@ def test_plan_lines_by_hand():
     assert "2 tasks × 2 algorithms × 3 seeds = 12 runs; **4 of them scored**" in lines  # failed runs not scored
     assert "| A | 3/3 | **0/3** |" in lines and "| B | **1/3** | **0/3** |" in lines
     assert "y on 2 task(s); x on B." in lines
+    per = results_readme.Plan(tasks=["A", "B"], algos=["x", "y", "z"], seeds={"x": 3, "y": 1, "z": 1})
+    lines = "\n".join(results_readme.plan_lines(per, group))  # seeds per algorithm (--plan-seeds x=3,y=1,z=1)
+    assert "2 tasks × (1 algorithm × 3 seeds + 2 × 1) = 10 runs; **4 of them scored**" in lines
+    assert "| A | 3/3 | **0/1** | **0/1** |" in lines
     done = findings.Group(label="", setting={}, runs=pd.DataFrame(), frame=pd.DataFrame(),
                           counts={("A", "x"): {"done": 5}})
     assert "the campaign is complete" in "\n".join(results_readme.plan_lines(results_readme.Plan(["A"], ["x"], 5), done))
@@ -555,6 +559,9 @@ def test_plan_lines_by_hand():
     (["--plan-suites", "pybullet", "--plan-algos", "all", "--plan-seeds", "0"], "--plan-seeds must be a positive"),
     (["--plan-suites", "nosuch", "--plan-algos", "all", "--plan-seeds", "5"], "valid suites"),
     (["--plan-suites", "pybullet", "--plan-algos", "nosuch", "--plan-seeds", "5"], "nosuch"),
+    (["--plan-suites", "pybullet", "--plan-algos", "ddpg,td3", "--plan-seeds", "ddpg=10"], "no seeds for td3"),
+    (["--plan-suites", "pybullet", "--plan-algos", "ddpg", "--plan-seeds", "ddpg=10,sac=5"], "names sac, not in"),
+    (["--plan-suites", "pybullet", "--plan-algos", "ddpg", "--plan-seeds", "ddpg=x"], "--plan-seeds must be a positive"),
 ])
 def test_plan_flags_bad_input(tmp_path, args, message):
     db = tmp_path / "res"

@@ -18,6 +18,7 @@ import pytest
 import sqlalchemy as sa
 
 from algorithms import registry
+from bench.cli.docs import prose
 from bench.report import (
     campaign_report,
     findings,
@@ -160,6 +161,7 @@ def test_provenance_is_generated_and_the_readme_has_no_process_words(made):
     prov = (made["tmp"] / "campaign" / "PROVENANCE.md").read_text()
     assert "`abc1234`" in prov and "host-a" in prov and "Test CPU" in prov
     assert "1 run(s) resumed from a checkpoint" in prov and "ddpg__AntBulletEnv-v0__s0__synthetic" in prov
+    assert prose.process_words(made["readme"]) == [] and prose.process_words(prov) == []  # the docs' rules
     text = re.sub(r"Table I+\b", "", made["readme"])
     for pattern in (r"\bsession", r"\bsitting", r"\bhelper", r"\bissue", r"\bI\b", r"\b[Ww]e\b", r"\b[Oo]urs?\b",
                     r"\d{4}-\d{2}-\d{2}", r"\bGenerated \d"):

@@ -83,13 +83,14 @@ def build_parser() -> Parser:
     fi.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
     fi.add_argument("--out", default="results", help="where findings.md goes (default results/)")
     fi.add_argument("--readme", default=None, metavar="PATH",
-                    help="also write the results README there (e.g. results/README.md)")
+                    help="also write the report there (e.g. results/README.md), and beside the database in "
+                         "--out its figures/, PROVENANCE.md and the open data series.csv.gz")
     fi.add_argument("--plan-suites", default=None, metavar="SUITES",
                     help="with --readme: the campaign's planned suites (comma-separated); the README then "
                          "counts scored runs against the plan (needs --plan-algos and --plan-seeds)")
     fi.add_argument("--plan-algos", default=None, metavar="ALGOS", help="the planned algorithm ids or sets")
-    fi.add_argument("--plan-seeds", default=None, type=positive_int("--plan-seeds"), metavar="K",
-                    help="the planned seeds per task")
+    fi.add_argument("--plan-seeds", default=None, metavar="K",
+                    help="the planned seeds per task: K, or per algorithm ALGO=K,... (e.g. ddpg=10,sac=5)")
 
     from bench.measure.profile import DEFAULT_ALGOS, DEFAULT_ENV
 

@@ -53,7 +53,35 @@ def findings_plan(args):
     tasks = list(dict.fromkeys(e for name in names for e in suites.get_suite(name).env_ids))
     if not tasks:
         raise BadInput(f"--plan-suites {args.plan_suites!r} names no suite (suites: {', '.join(suites.SUITES)})")
-    return Plan(tasks=tasks, algos=[s.id for s in registry.expand(args.plan_algos)], seeds=args.plan_seeds)
+    algos = [s.id for s in registry.expand(args.plan_algos)]
+    return Plan(tasks=tasks, algos=algos, seeds=plan_seeds(args.plan_seeds, algos))
+
+
+def plan_seeds(text: str, algos: list[str]) -> int | dict[str, int]:
+    """``--plan-seeds``: ``K`` for every planned algorithm, or ``ALGO=K,...`` (ids or sets) naming each of them."""
+    from algorithms import registry
+
+    def count(value: str) -> int:
+        try:
+            k = int(value)
+        except ValueError:
+            k = 0
+        if k < 1:
+            raise BadInput(f"--plan-seeds must be a positive integer (or ALGO=K,...), got {value!r}")
+        return k
+
+    if "=" not in text:
+        return count(text)
+    seeds: dict[str, int] = {}
+    for part in (p for p in text.split(",") if p.strip()):
+        name, _, k = part.partition("=")
+        seeds |= {s.id: count(k.strip()) for s in registry.expand(name.strip())}
+    missing, extra = [a for a in algos if a not in seeds], [a for a in seeds if a not in algos]
+    if missing:
+        raise BadInput(f"--plan-seeds gives no seeds for {', '.join(missing)} (--plan-algos: {', '.join(algos)})")
+    if extra:
+        raise BadInput(f"--plan-seeds names {', '.join(extra)}, not in --plan-algos ({', '.join(algos)})")
+    return seeds
 
 
 def cmd_findings(args, console: Console) -> int:

@@ -126,8 +126,8 @@ def what_ran(report: Report, plan: Plan | None) -> str:
     scored = int(g.runs["status"].isin(["done", "diverged"]).sum()) if len(g.runs) else 0
     planned = ""
     if plan is not None:  # counted as plan_lines counts them: per planned cell, at most the planned seeds
-        total = len(plan.tasks) * len(plan.algos) * plan.seeds
-        done = sum(min(plan.seeds, sum(int(g.counts.get((t, a), {}).get(s, 0)) for s in ("done", "diverged")))
+        total = len(plan.tasks) * sum(plan.seeds_of(a) for a in plan.algos)
+        done = sum(min(plan.seeds_of(a), sum(int(g.counts.get((t, a), {}).get(s, 0)) for s in ("done", "diverged")))
                    for t in plan.tasks for a in plan.algos)
         planned = f" ({'all' if done >= total else f'{done:,} of the'} {total:,} planned)"
     cpu = report.run_stats["wall_s"].sum() / 3600 if len(report.run_stats) and "wall_s" in report.run_stats else 0.0
@@ -138,8 +138,11 @@ def what_ran(report: Report, plan: Plan | None) -> str:
     return (f"Each run trained for {budget} environment steps{fewer}, evaluated every {every} steps over {episodes} "
             f"deterministic episodes: {learners or 'no learner'}, on {len(h['tasks'])} task"
             f"{'s' if len(h['tasks']) != 1 else ''} ({', '.join(h['tasks']) or '–'}). That is {scored:,} scored runs"
-            f"{planned}, {cpu:,.1f} CPU-hours on {_machines(g.runs)}, one core per run. Every number below comes "
-            "from the run database through `bench findings`, except the published ones, which are labelled.")
+            f"{planned}, {cpu:,.1f} CPU-hours on {_machines(g.runs)}, one core per run."
+            + (f" The database holds runs of {report.groups} settings; this report is of the largest "
+               f"({g.label}), the other settings' runs are not in it." if report.groups > 1 else "")
+            + " Every number below comes from the run database through `bench findings`, except the published "
+            "ones, which are labelled.")
 
 
 def render(report: Report, verdicts: list[Verdict], inp: Inputs, figures: dict[str, Path], readme: Path,

@@ -43,7 +43,23 @@ class Plan:
 
     tasks: list[str]
     algos: list[str]
-    seeds: int
+    seeds: int | dict[str, int]
+    """Seeds per task, for every algorithm or per algorithm (``{algo: seeds}``)."""
+
+    def seeds_of(self, algo: str) -> int:
+        return self.seeds[algo] if isinstance(self.seeds, dict) else self.seeds
+
+    def grid(self) -> str:
+        """'4 tasks × 5 algorithms × 5 seeds', or with seeds per algorithm '4 tasks × (3 algorithms × 10 seeds
+        + 2 × 5)'."""
+        by: dict[int, int] = {}
+        for a in self.algos:
+            by[self.seeds_of(a)] = by.get(self.seeds_of(a), 0) + 1
+        if len(by) == 1:
+            return f"{len(self.tasks)} tasks × {len(self.algos)} algorithms × {next(iter(by))} seeds"
+        parts = [f"{n} algorithm{'s' if n != 1 else ''} × {k} seeds" if i == 0 else f"{n} × {k}"
+                 for i, (k, n) in enumerate(sorted(by.items(), reverse=True))]
+        return f"{len(self.tasks)} tasks × ({' + '.join(parts)})"
 
 
 def plan_lines(plan: Plan, group: Group) -> list[str]:
@@ -54,12 +70,13 @@ def plan_lines(plan: Plan, group: Group) -> list[str]:
         for algo in plan.algos:
             c = group.counts.get((env, algo), {})
             n = int(c.get("done", 0)) + int(c.get("diverged", 0))
-            total, scored = total + plan.seeds, scored + min(n, plan.seeds)
-            row.append(f"{n}/{plan.seeds}" if n >= plan.seeds else f"**{n}/{plan.seeds}**")
-            if n < plan.seeds:
+            k = plan.seeds_of(algo)
+            total, scored = total + k, scored + min(n, k)
+            row.append(f"{n}/{k}" if n >= k else f"**{n}/{k}**")
+            if n < k:
                 missing.setdefault(algo, []).append(env)
         cells.append(row)
-    lines = [(f"Planned: {len(plan.tasks)} tasks × {len(plan.algos)} algorithms × {plan.seeds} seeds = {total} runs; "
+    lines = [(f"Planned: {plan.grid()} = {total} runs; "
               f"**{scored} of them scored** (done or diverged) "
               + ("— the campaign is complete." if scored == total else
                  "— the campaign is **not complete**; every table, figure and verdict below covers only the runs "
