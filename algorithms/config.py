@@ -14,8 +14,12 @@ import ast
 import dataclasses
 import inspect
 import itertools
+import math
 import typing
 from dataclasses import dataclass
+
+INT64_MAX = 2**63 - 1
+"""The largest integer a config field may hold: the run database stores them as 64-bit integers."""
 
 
 class ConfigError(ValueError):
@@ -175,6 +179,7 @@ class Config:
 
     def validate(self) -> Config:
         """Raise :class:`ConfigError` for values no learner accepts; return self."""
+        self._check_numbers()
         checks = [
             (self.policy in ("deterministic", "gaussian"), "policy must be 'deterministic' or 'gaussian'"),
             (self.critics >= 1, "critics must be >= 1"),
@@ -236,6 +241,19 @@ class Config:
                 raise ConfigError(message)
         self._check_learning_happens()
         return self
+
+    def _check_numbers(self) -> None:
+        """Every float field finite (no field means anything by inf or nan: a bound that is off is 0) and every
+        integer field within a 64-bit integer (what the run database stores; beyond it no run could fit)."""
+        hints = typing.get_type_hints(Config)
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), hints[f.name]
+            if kind is float and not math.isfinite(value):
+                raise ConfigError(f"{f.name} must be a finite number, got {value}")
+            numbers = value if typing.get_origin(kind) is tuple else (value,) if kind is int else ()
+            if any(isinstance(v, int) and not -INT64_MAX - 1 <= v <= INT64_MAX for v in numbers):
+                shown = f"{value:.3g}" if isinstance(value, int) else value
+                raise ConfigError(f"{f.name}={shown} is out of range (a 64-bit integer: at most {INT64_MAX:,})")
 
     def _check_learning_happens(self) -> None:
         """Reject schedules that would train with no gradient step (or no actor step) and say so."""

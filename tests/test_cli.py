@@ -483,3 +483,59 @@ def test_a_forkserver_that_dies_mid_grid_is_restarted_with_benchs_path(tmp_path)
     assert server != servers[0]
     assert b"PYTHONSAFEPATH=1" in Path(f"/proc/{server}/environ").read_bytes()
     store.close()
+
+
+# ------------------------------------------------------------------------------------------------ reading writes nothing
+def _fingerprint(folder: Path) -> dict:
+    return {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(folder.iterdir())}
+
+
+def test_reading_commands_never_write_to_the_database(tmp_path, capsys):
+    """leaderboard, findings, run --estimate and list open the database read-only: its bytes, its mtime and
+    its folder (no -wal/-shm left) stay as they were, in WAL mode and in rollback-journal mode (a packed copy)."""
+    import sqlite3
+    from contextlib import closing
+
+    from bench.cli import main
+    from tests.fixtures import fixture_db
+
+    dbs = tmp_path / "dbs"
+    url = f"sqlite:///{dbs / 'overbench.db'}"
+    fixture_db.build(url).close()
+    out = tmp_path / "out"
+    commands = [["leaderboard", "--db", url, "--out", str(out)],  # (plot opens its store as leaderboard does)
+                ["findings", "--db", url, "--out", str(out)], ["list", "algos"],
+                ["run", "--envs", "HopperBulletEnv-v0", "--algos", "ddpg", "--estimate", "--db", url,
+                 "--out", str(out)]]
+    for mode, argvs in (("wal", commands), ("delete", commands[:1])):  # delete: a WAL switch would write the header
+        with closing(sqlite3.connect(dbs / "overbench.db")) as c:
+            c.execute(f"PRAGMA journal_mode={mode}")
+        before = _fingerprint(dbs)
+        for argv in argvs:
+            assert main(argv) == 0, (argv, capsys.readouterr())
+            assert _fingerprint(dbs) == before, argv
+    assert (out / "leaderboard.md").is_file() and (out / "findings.md").is_file()
+
+
+def test_the_committed_campaign_database_reads_as_it_is_and_opens_for_writing(tmp_path):
+    import lzma
+    import shutil
+
+    from bench.run.schema import SCHEMA_VERSION
+
+    packed = Path(__file__).resolve().parent.parent / "results" / "campaign" / "overbench.db.xz"
+    if not packed.is_file():
+        pytest.skip(f"no committed campaign database at {packed}")
+    db = tmp_path / "overbench.db"
+    with lzma.open(packed) as z, open(db, "wb") as f:
+        shutil.copyfileobj(z, f)
+    before = db.read_bytes(), db.stat().st_mtime_ns
+    with Store(f"sqlite:///{db}", read_only=True) as store:
+        runs = store.runs()
+        assert len(runs) >= 480 and {r["status"] for r in runs} <= {"done", "diverged", "failed"}
+        assert len(store.run_stats_frame()) == len(runs)
+    assert (db.read_bytes(), db.stat().st_mtime_ns) == before
+    with Store(f"sqlite:///{db}") as store:  # a writer (make campaign) brings it up to this schema
+        assert len(store.runs()) == len(runs)
+        with store.engine.connect() as conn:
+            assert conn.exec_driver_sql("SELECT version FROM overbench_schema").scalar() == SCHEMA_VERSION

@@ -37,6 +37,7 @@ from tests.test_cli import (
     wait_for,
     worker_pids,
 )
+from tests.test_storage import fill, tiny_tmpfs  # noqa: F401 (a fixture)
 
 GRID = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--workers", "2", "--no-progress",
         "--steps", "2000", "--eval-every", "250", "--set", *OVERRIDES]
@@ -288,7 +289,7 @@ def test_a_buffer_that_cannot_fit_in_memory_is_refused_up_front(tmp_path, capsys
     code = cli.main(["run", "--envs", "AntBulletEnv-v0", "--algos", "ddpg", "--steps", "400000000", "--out",
                      str(tmp_path / "res"), "--set", "buffer_size=400000000"])
     err = capsys.readouterr().err
-    assert code == 2 and "replay of 4e+08 × AntBulletEnv-v0 needs" in err and "GiB free" in err
+    assert code == 2 and "replay buffer (4e+08 transitions of AntBulletEnv-v0" in err and "GiB free" in err
     assert not (tmp_path / "res").exists()
 
 
@@ -338,3 +339,139 @@ def test_a_resumed_run_continues_exactly_where_the_simulator_state_can_be_restor
     b = store.metrics_frame()[["step", *keep]].reset_index(drop=True)
     assert a.equals(b), (a, b)
     store.close()
+
+
+# 7. the disk fills: one line naming the place; freed, the same command goes on ------------------------------------
+def test_a_resume_that_does_not_start_where_the_rows_end_says_what_it_did(store, tmp_path, monkeypatch):
+    """Rows up to step 300, the newest checkpoint at 200: the run resumes from that checkpoint and says so (not
+    "no usable checkpoint")."""
+    spec = _spec(store)
+    real = worker.save_checkpoint
+
+    def fail_at_300(path, state):
+        if state["counters"]["step"] == 300:
+            raise RuntimeError("killed while writing the checkpoint of step 300")
+        real(path, state)
+
+    monkeypatch.setattr(worker, "save_checkpoint", fail_at_300)
+    assert worker.execute(spec, store.url, str(tmp_path)) == "failed"
+    monkeypatch.setattr(worker, "save_checkpoint", real)
+    assert eval_steps(store, spec.run_id) == [100, 200, 300]
+    assert worker.execute(spec, store.url, str(tmp_path)) == "done"
+    (note,) = [e["message"] for e in store.events(spec.run_id) if "progress logged" in e["message"]]
+    assert note.endswith("progress logged up to step 300; resuming from the checkpoint at step 200 (later rows "
+                         "are replaced)"), note
+    assert eval_steps(store, spec.run_id) == [100, 200, 300, 400]
+    assert worker.resume_note(300, 0, False, ["checkpoint.pt: unreadable (EOFError)"]) == (
+        "progress logged up to step 300; checkpoint.pt: unreadable (EOFError); no usable checkpoint: restarting "
+        "from step 0 (later rows are replaced)")
+
+
+DISK_GRID = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--workers", "1", "--no-progress", "--no-leaderboard",
+             "--steps", "600", "--eval-every", "200", "--set", *OVERRIDES, "hidden=256,256"]
+"""A checkpoint of ≈ 2 MB (networks 256-256): more than a 512 KiB file system holds."""
+
+
+def _no_upfront_check(monkeypatch) -> None:
+    """The up-front check would refuse these grids (as it should): switched off to let the disk fill mid-run."""
+    monkeypatch.setattr("bench.run.resources.check_resources", lambda *a, **k: None)
+
+
+def test_checkpoints_that_do_not_fit_fail_the_run_with_no_space_left_then_it_resumes(tmp_path, tiny_tmpfs,  # noqa: F811
+                                                                                      monkeypatch, capfd):
+    _no_upfront_check(monkeypatch)
+    out = tmp_path / "res"
+    cmd = [*DISK_GRID, "--out", str(out), "--checkpoint-dir", str(tiny_tmpfs)]
+    assert cli.main(cmd) == 2
+    printed = capfd.readouterr()
+    (row,) = Store(db_url(out)).runs()
+    where = f"no space left on {tiny_tmpfs / 'runs' / row['id']} (writing a checkpoint)"
+    assert row["status"] == "failed" and row["error"] == where, row["error"]
+    assert printed.err.splitlines() == [f"bench: error: {where}; free space and re-run the same command to continue"]
+    assert "Traceback" not in printed.out + printed.err and "unexpected pos" not in printed.out + printed.err
+    assert not list((tiny_tmpfs / "runs" / row["id"]).glob(".ckpt-*"))  # no partial file left behind
+    subprocess.run(["mount", "-o", "remount,size=32m", str(tiny_tmpfs)], check=True)
+    assert cli.main(cmd) == 0
+    (row,) = Store(db_url(out)).runs()
+    assert row["status"] == "done" and eval_steps(Store(db_url(out)), row["id"]) == [200, 400, 600]
+
+
+def test_a_database_disk_that_fills_mid_grid_stops_it_with_one_line_then_it_goes_on(tmp_path, tiny_tmpfs,  # noqa: F811
+                                                                                    monkeypatch, capfd):
+    _no_upfront_check(monkeypatch)
+    from bench.run.executors import LocalExecutor
+
+    start = LocalExecutor._start
+
+    def fill_then_start(self, *args):
+        fill(tiny_tmpfs)  # the grid is registered; its first run finds the disk full
+        return start(self, *args)
+
+    monkeypatch.setattr(LocalExecutor, "_start", fill_then_start)
+    cmd = [*DISK_GRID, "--db", f"sqlite:///{tiny_tmpfs}/overbench.db", "--out", str(tmp_path / "res"),
+           "--checkpoint-dir", str(tmp_path / "ck")]
+    assert cli.main(cmd) == 2
+    printed = capfd.readouterr()
+    assert "Traceback" not in printed.out + printed.err
+    errors = [line for line in printed.err.splitlines() if line.startswith("bench: error:")]
+    assert errors == [(f"bench: error: no space left on {tiny_tmpfs} (the database overbench.db); free space and "
+                       "re-run the same command to continue")], printed.err
+    monkeypatch.setattr(LocalExecutor, "_start", start)
+    for f in tiny_tmpfs.glob("filler*"):
+        f.unlink()
+    assert cli.main(cmd) == 0
+    (row,) = Store(f"sqlite:///{tiny_tmpfs}/overbench.db").runs()
+    assert row["status"] == "done" and row["step"] == 600
+
+
+# 6b. what a run needs, from the config's sizes ----------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac", "redq", "tqc", "mve", "steve", "mmddpg-8-avg"])
+def test_the_parameter_count_of_the_estimate_is_the_learners(algo):
+    """Learned parameters and target copies as :func:`bench.run.resources.run_needs` counts them, against the
+    modules a trainer builds (Pendulum: O = 3, A = 1)."""
+    import torch
+
+    from algorithms.trainer import Trainer
+    from bench.run.resources import FLOAT, run_needs
+
+    cfg = apply_overrides(registry.parse(algo).config(), ["total_steps=2000", "buffer_size=1000"])
+    trainer = Trainer(cfg, "Pendulum-v1")
+    try:
+        params = {id(p): p for m in vars(trainer.learner).values() if isinstance(m, torch.nn.Module)
+                  for p in m.parameters()}.values()
+        learned = sum(p.numel() for p in params if p.requires_grad)
+        every = sum(p.numel() for p in params)
+    finally:
+        trainer.close()
+    needs = run_needs(cfg.to_dict(), 3, 1)
+    assert needs.parameters == learned
+    assert needs.networks == FLOAT * (3 * learned + every)  # + gradients and Adam's two moments of the learned
+
+
+def test_the_checkpoint_estimate_bounds_a_real_checkpoint(tmp_path):
+    """The 1,000-step Pendulum run of the review (default networks): a checkpoint of ≈ 4 MB, estimated within 2×."""
+    from bench.run.resources import run_needs
+
+    store = Store(f"sqlite:///{tmp_path}/o.db")
+    cfg = apply_overrides(registry.parse("ddpg").config(), ["total_steps=1000", "eval_every=500", "start_steps=100",
+                                                            "update_after=100", "eval_episodes=1"])
+    (spec,) = make_grid([("ddpg", cfg)], ["Pendulum-v1"], [0])
+    store.upsert_run(spec.run_id, algo="ddpg", env="Pendulum-v1", seed=0, config=spec.config, total_steps=1000)
+    assert worker.execute(spec, store.url, str(tmp_path)) == "done"
+    size = (tmp_path / "runs" / spec.run_id / "checkpoint.pt").stat().st_size
+    estimate = run_needs(spec.config, 3, 1).checkpoint
+    assert 3e6 < size <= estimate <= 2 * size, (size, estimate)
+
+
+def test_a_default_grid_is_not_refused(tmp_path):
+    """The estimate must not refuse what runs: the paper's set on the largest task, 2 at once, here."""
+    from bench.run.resources import _mem_available, run_needs
+
+    specs = make_grid([(s.id, s.config()) for s in registry.expand("all")], ["AntBulletEnv-v0"], [0])
+    worst = max(run_needs(s.config, 28, 8).memory for s in specs)
+    assert worst < 2 * 2**30, worst  # < 2 GiB per run (1e6 transitions of Ant, saved twice at a checkpoint)
+    available = _mem_available()
+    if available is not None and available > 4 * 2**30:
+        from bench.run.resources import check_resources
+
+        check_resources(specs, 2, tmp_path)  # raises if refused (and the disk here holds ≥ the checkpoints)

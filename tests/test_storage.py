@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import os
+import sqlite3
+import subprocess
+from contextlib import closing
 from datetime import timezone
 
 import pandas as pd
 import pytest
 import sqlalchemy as sa
 
-from bench.run.storage import BadDatabaseURL, Store, metrics_table
+from bench.run.schema import SCHEMA_VERSION
+from bench.run.storage import BadDatabaseURL, NoSpace, Store, metrics_table
 
 
 @pytest.fixture
@@ -194,3 +199,164 @@ def test_package_versions_name_the_machine_and_the_source_commit():
         assert re.fullmatch(r"[0-9a-f]{7,40}(-dirty)?", v["commit"]), v["commit"]
     else:  # an exported tree: no commit rather than a made-up one
         assert "commit" not in v
+
+
+# -- whose database: checked before anything is written ------------------------------------------------------
+def _fingerprint(path) -> tuple[bytes, int]:
+    return path.read_bytes(), path.stat().st_mtime_ns
+
+
+@pytest.mark.parametrize("read_only", [False, True])
+@pytest.mark.parametrize("schema, words", [
+    ("CREATE TABLE runs (x INTEGER)", ["not an overbench database", "'runs'", "algo"]),
+    ("CREATE TABLE users (name TEXT); CREATE TABLE orders (id INTEGER)", ["other tables: orders, users"]),
+])
+def test_a_foreign_database_is_refused_and_left_byte_identical(tmp_path, schema, words, read_only):
+    path = tmp_path / "theirs.db"
+    with closing(sqlite3.connect(path)) as c:
+        c.executescript(schema)
+    before = _fingerprint(path)
+    with pytest.raises(BadDatabaseURL) as info:
+        Store(f"sqlite:///{path}", read_only=read_only)
+    assert all(w in str(info.value) for w in words) and "\n" not in str(info.value), info.value
+    assert _fingerprint(path) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["theirs.db"]  # no -wal/-shm left either
+
+
+def test_a_database_of_a_newer_schema_is_refused(tmp_path):
+    url = f"sqlite:///{tmp_path}/x.db"
+    add_run(Store(url))
+    with closing(sqlite3.connect(tmp_path / "x.db")) as c, c:
+        c.execute("UPDATE overbench_schema SET version = ?", (SCHEMA_VERSION + 1,))
+    with pytest.raises(BadDatabaseURL, match=f"newer overbench \\(schema {SCHEMA_VERSION + 1}"):
+        Store(url)
+
+
+def test_optuna_tables_beside_ours_are_not_foreign(tmp_path):
+    """``bench tune`` keeps its study in the run database by default: either may come first."""
+    import optuna
+
+    url = f"sqlite:///{tmp_path}/studies.db"
+    optuna.storages.RDBStorage(url).remove_session()
+    with Store(url) as store:
+        add_run(store)
+    assert len(Store(url, read_only=True).runs()) == 1
+
+
+OLD_SCHEMA = """
+CREATE TABLE runs (id TEXT PRIMARY KEY, algo TEXT NOT NULL, env TEXT NOT NULL, seed INTEGER NOT NULL, suite TEXT,
+    config TEXT NOT NULL, status TEXT DEFAULT 'queued' NOT NULL, error TEXT, step INTEGER DEFAULT '0' NOT NULL,
+    total_steps INTEGER NOT NULL, created DATETIME, started DATETIME, finished DATETIME, host TEXT, versions TEXT);
+CREATE TABLE metrics (run_id TEXT NOT NULL, step INTEGER NOT NULL, name TEXT NOT NULL, value FLOAT,
+    PRIMARY KEY (run_id, step, name));
+CREATE TABLE run_stats (run_id TEXT NOT NULL, name TEXT NOT NULL, value FLOAT, PRIMARY KEY (run_id, name));
+INSERT INTO runs (id, algo, env, seed, config, status, step, total_steps)
+    VALUES ('r0', 'ddpg', 'Pendulum-v1', 0, '{"total_steps": 400}', 'done', 400, 400);
+INSERT INTO metrics VALUES ('r0', 400, 'eval_return', -150.5);
+"""
+"""A database of the first schema: no claims (owner, heartbeat, checkpoint), events, trials, reference scores
+or schema version."""
+
+
+def test_an_older_overbench_database_is_read_as_it_is_and_brought_up_when_written(tmp_path):
+    path = tmp_path / "old.db"
+    with closing(sqlite3.connect(path)) as c:
+        c.executescript(OLD_SCHEMA)
+    before = _fingerprint(path)
+    with Store(f"sqlite:///{path}", read_only=True) as old:
+        (row,) = old.runs()
+        assert row["id"] == "r0" and row["owner"] is None and row["checkpoint"] is None
+        assert old.metrics_frame()["eval_return"].tolist() == [-150.5]
+        assert old.events() == [] and old.reference_scores() == {} and old.trial_runs("s") == []
+        old.set_reference_score("Pendulum-v1", "random", -1200.0)  # measured by a report: kept in memory only
+        assert old.reference_scores()["Pendulum-v1"]["value"] == -1200.0
+        with pytest.raises(RuntimeError, match="read-only"):
+            old.log_event("r0", "x")
+    assert _fingerprint(path) == before
+    with Store(f"sqlite:///{path}") as store:  # a writer brings it up to the current schema
+        assert store.get_run("r0")["status"] == "done"
+        store.set_checkpoint("r0", "/x")
+        store.log_event("r0", "resumed")
+    with closing(sqlite3.connect(path)) as c:
+        assert c.execute("SELECT version FROM overbench_schema").fetchall() == [(SCHEMA_VERSION,)]
+        assert c.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+
+
+def test_a_read_only_store_changes_no_byte_of_a_rollback_journal_database(tmp_path):
+    """A packed campaign unpacks in rollback-journal mode: reading it must not switch it to WAL (a header write)."""
+    path = tmp_path / "x.db"
+    with Store(f"sqlite:///{path}") as store:
+        add_run(store)
+        store.log_metrics("td3-pendulum-0", 100, {"eval_return": 1.0})
+    with closing(sqlite3.connect(path)) as c:
+        c.execute("PRAGMA journal_mode=DELETE")
+    before = _fingerprint(path)
+    with Store(f"sqlite:///{path}", read_only=True) as store:
+        assert len(store.metrics_frame()) == 1 and store.get_run("td3-pendulum-0")["config"]["k"] == 2
+    assert _fingerprint(path) == before
+
+
+def test_a_read_only_store_of_a_missing_file_creates_nothing(tmp_path):
+    with pytest.raises(BadDatabaseURL, match="no database file"):
+        Store(f"sqlite:///{tmp_path}/nope/x.db", read_only=True)
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- a full disk: one line naming the folder ---------------------------------------------------------------------
+@pytest.fixture
+def tiny_tmpfs(tmp_path):
+    """A 512 KiB tmpfs, mounted here and unmounted after (skips where mounting is not allowed)."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    try:
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(mnt)], check=True,
+                       capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        pytest.skip(f"cannot mount a tmpfs here ({exc}; needs root); the message is tested with an injected error")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def fill(folder) -> None:
+    """Take every free block of ``folder``'s file system."""
+    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        while True:
+            os.write(fd, b"\0" * 65536)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+    try:  # the last, partial block
+        fd = os.open(folder / "filler2", os.O_WRONLY | os.O_CREAT)
+        while True:
+            os.write(fd, b"\0" * 512)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def test_a_full_disk_under_the_database_is_no_space_left_on_its_folder(tiny_tmpfs):
+    url = f"sqlite:///{tiny_tmpfs}/o.db"
+    store = Store(url)
+    add_run(store)
+    fill(tiny_tmpfs)
+    for use in (lambda: add_run(store, "another"), lambda: store.log_metrics("td3-pendulum-0", 1, {"x": 1.0}),
+                store.runs, lambda: Store(url)):
+        with pytest.raises(NoSpace) as info:
+            use()
+        assert str(info.value) == f"no space left on {tiny_tmpfs} (the database o.db)"
+    (tiny_tmpfs / "filler").unlink()
+    add_run(store, "another")  # space freed: it goes on
+    assert [r["id"] for r in store.runs()] == ["another", "td3-pendulum-0"]
+
+
+def test_sqlites_full_database_error_is_no_space_left(store, monkeypatch):
+    from sqlalchemy.exc import OperationalError
+
+    def full(_conn):
+        raise OperationalError("INSERT", {}, sqlite3.OperationalError("database or disk is full"))
+
+    with pytest.raises(NoSpace, match=r"^no space left on .*sub/dir \(the database test.db\)$"):
+        store._write(full)

@@ -407,3 +407,99 @@ def test_a_storage_that_cannot_be_opened_is_one_line_and_exit_2(tmp_path, capsys
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot open --storage" in err
+
+
+# -- break-it review: what a user must never see or find --------------------------------------------------------
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage")
+def test_a_dead_trials_runs_are_failed_not_left_running(tmp_path):
+    """A trial killed without --retry-failed: its runs under a dead owner are marked failed (resumable) when the
+    study next opens, so no report counts them as running; a run a live process holds is left alone."""
+    from bench.run import leases
+
+    plan = _stub_plan(tmp_path, trials=1, heartbeat=60)
+    study = tune.load_or_create(plan)
+    killed = study.ask({"n": optuna.distributions.IntDistribution(1, 16),
+                        "mix": optuna.distributions.CategoricalDistribution(["fixed", "avg"])})
+    study._storage.set_trial_system_attr(killed._trial_id, tstore.OWNER_ATTR, f"{host_id()}:{_dead_pid()}")
+    killed.set_user_attr("run_ids", ["dead-run", "live-run"])
+    store = Store(plan.storage)
+    for rid, owner in (("dead-run", f"{host_id()}:{_dead_pid()}:x"), ("live-run", leases.new_owner())):
+        store.upsert_run(rid, algo="ddpg", env="Pendulum-v1", seed=0, config={}, total_steps=300)
+        store.mark_running(rid, host="h", versions={})
+        assert leases.claim(store, rid, owner)
+    tune.optimize(plan, tune.load_or_create(plan), store, StubExecutor(store, lambda n, step: n))
+    dead, live = store.get_run("dead-run"), store.get_run("live-run")
+    assert dead["status"] == "failed" and dead["owner"] is None
+    assert dead["error"] == f"interrupted: the process of trial {killed.number} of study fix died"
+    assert live["status"] == "running" and live["owner"] is not None
+
+
+def test_tune_help_says_where_checkpoints_go(capsys):
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "run checkpoints to <out>/runs/ (or --checkpoint-dir)" in text and "beside a SQLite --db" not in text
+
+
+@pytest.mark.parametrize("trials", [1, 2, 3])
+def test_too_few_trials_for_importances_warn_nobody(trials):
+    import warnings
+
+    from optuna.distributions import CategoricalDistribution, IntDistribution
+
+    from bench.tune import report
+
+    study = optuna.create_study(direction="maximize")
+    dists = {"n": IntDistribution(1, 8), "mix": CategoricalDistribution(["fixed", "avg"])}
+    for i in range(trials):
+        study.add_trial(optuna.create_trial(value=float(i), params={"n": 1 + i, "mix": "avg"}, distributions=dists))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        report.importances(study)
+
+
+def test_the_report_of_a_stored_study_writes_nothing_to_its_storage(tmp_path, capsys):
+    from optuna.distributions import CategoricalDistribution, IntDistribution
+
+    storage = tmp_path / "studies.db"
+    study = optuna.create_study(storage=f"sqlite:///{storage}", study_name="s", direction="maximize")
+    dists = {"n": IntDistribution(1, 8), "mix": CategoricalDistribution(["fixed", "avg"])}
+    for i in range(3):
+        study.add_trial(optuna.create_trial(value=float(i), params={"n": 1 + i, "mix": "avg"}, distributions=dists))
+    del study
+    before = storage.read_bytes(), storage.stat().st_mtime_ns
+    assert main(["tune", "--report", "--study", "s", "--storage", f"sqlite:///{storage}", "--out",
+                 str(tmp_path / "out")]) == 0
+    assert (storage.read_bytes(), storage.stat().st_mtime_ns) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "studies.db"]
+    assert "Warning" not in capsys.readouterr().err
+
+
+def test_ctrl_c_in_bench_tune_is_one_line_and_its_runs_stay_resumable(tmp_path):
+    storage = f"sqlite:///{tmp_path}/studies.db"
+    tiny = [a if a != "200" else "5000" for a in TINY]  # --steps 5000: a trial runs long enough to be interrupted
+    argv = ["tune", *tiny, "--trials", "2", "--storage", storage, "--study", "c", "--out", str(tmp_path)]
+
+    # a shell's background job may start it with SIGINT ignored; a terminal's Ctrl-C reaches Python's handler
+    start = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+             "sys.argv = ['bench', *sys.argv[1:]]; runpy.run_module('bench.cli', run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", start, *argv], cwd=ROOT, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            runs = Store(storage, read_only=True).runs() if os.path.exists(tmp_path / "studies.db") else []
+            if any(r["status"] == "running" and r["step"] > 0 for r in runs):
+                break
+            time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole foreground group
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["bench: interrupted; re-run the same command (or `bench run --resume`) to continue"], err
+    assert "Traceback" not in out + err
+    runs = Store(storage, read_only=True).runs()
+    assert runs and all(r["status"] in ("done", "failed") and r["owner"] is None for r in runs), runs

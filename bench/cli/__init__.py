@@ -2,8 +2,8 @@
 command, grouped by job — :mod:`~bench.cli.run` (list, run, db), :mod:`~bench.cli.report` (leaderboard, plot,
 findings), :mod:`~bench.cli.measure` (profile, perf), :mod:`~bench.cli.tune` (tune).
 
-Exit codes: 0 success; 1 a run failed or diverged (the others finished); 2 bad input (one line on
-stderr, no traceback, nothing written).
+Exit codes: 0 success; 1 a run failed or diverged (the others finished); 2 bad input, or a disk found full (one
+line on stderr, no traceback; bad input writes nothing).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     import suites
     from algorithms.config import ConfigError
     from algorithms.registry import UnknownAlgorithm
-    from bench.run.storage import BadDatabaseURL
+    from bench.run.engine import BadDatabaseURL, NoSpace
 
     bad_input = (BadInput, ConfigError, UnknownAlgorithm, BadDatabaseURL, suites.UnknownSuite, suites.UnknownEnv)
     console = Console(width=None if sys.stdout.isatty() else 160)  # a log file gets whole tables, not 80 columns
@@ -39,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[args.command](args, console)
     except bad_input as exc:
         print(f"bench: error: {exc}", file=sys.stderr)
+        return 2
+    except NoSpace as exc:  # a full disk mid-command: nothing more is written; the same command continues later
+        print(f"bench: error: {exc}; free space and re-run the same command to continue", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("bench: interrupted; re-run the same command (or `bench run --resume`) to continue", file=sys.stderr)

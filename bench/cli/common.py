@@ -17,7 +17,7 @@ def default_db(out: str) -> str:
 
 def require_db(db: str) -> None:
     """Bad input unless ``db`` names a database that exists (reading commands create nothing)."""
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
 
     path = sqlite_file(db)
     if path is not None and (not path or not os.path.exists(path)):
@@ -47,7 +47,7 @@ CAMPAIGN_MARKER = "CAMPAIGN"
 
 def guard_campaign(out: str, campaign: bool, db: str | None = None) -> None:
     """Bad input if ``out`` or the SQLite file of ``db`` lies in (or under) the committed campaign's folder."""
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
 
     if campaign:
         return

@@ -13,14 +13,20 @@ class Parser(argparse.ArgumentParser):
         raise BadInput(message)
 
 
+INT64_MAX = 2**63 - 1
+"""The largest integer a flag takes (the run database stores 64-bit integers)."""
+
+
 def positive_int(name: str):
     def parse(text: str) -> int:
         try:
             value = int(float(text)) if float(text).is_integer() else None
-        except ValueError:
+        except (ValueError, OverflowError):
             value = None
         if value is None or value < 1:
             raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {text!r}")
+        if value > INT64_MAX:
+            raise argparse.ArgumentTypeError(f"{name} {text}: at most {INT64_MAX:,} (a 64-bit integer)")
         return value
     parse.__name__ = name
     return parse
@@ -148,7 +154,8 @@ def build_parser() -> Parser:
                     help="run database URL (default: the --storage URL when it is SQLite or PostgreSQL, "
                          "else <out>/overbench.db)")
     tu.add_argument("--out", default="results",
-                    help="study summaries go to <out>/studies/<study>/ (run checkpoints: beside a SQLite --db, else <out>/runs/)")
+                    help="study summaries go to <out>/studies/<study>/, run checkpoints to <out>/runs/ "
+                         "(or --checkpoint-dir)")
     tu.add_argument("--workers", type=positive_int("--workers"), default=os.cpu_count() or 1,
                     help="parallel run processes for a trial's seeds (default: all cores)")
     tu.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config fields of every trial")

@@ -21,7 +21,7 @@ def cmd_leaderboard(args, console: Console) -> int:
     db = args.db or default_db(args.out)
     require_db(db)
     writable_dir(args.out)
-    paths = leaderboard.write(Store(db), args.out, formats, console=console, normalise=args.normalise)
+    paths = leaderboard.write(Store(db, read_only=True), args.out, formats, console=console, normalise=args.normalise)
     console.print("written: " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -33,7 +33,7 @@ def cmd_plot(args, console: Console) -> int:
     db = args.db or default_db(os.path.dirname(os.path.normpath(args.out)) or ".")  # results/plots -> results
     require_db(db)
     writable_dir(args.out)
-    paths = plots.write(Store(db), args.out, normalise=args.normalise)
+    paths = plots.write(Store(db, read_only=True), args.out, normalise=args.normalise)
     console.print(f"written: {len(paths)} file(s) in {args.out}")
     return 0
 
@@ -95,19 +95,19 @@ def cmd_findings(args, console: Console) -> int:
         writable_dir(str(Path(args.readme).parent) or ".", "--readme")
     plan = findings_plan(args)
     from bench.run.archive import packed_path
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
     from bench.run.worker import _safe_url
 
     file = sqlite_file(db)
     packed = packed_path(file).name if file and packed_path(file).exists() else None  # a committed campaign
-    path, report = findings.write(Store(db), args.out, _safe_url(db), packed)
+    path, report = findings.write(Store(db, read_only=True), args.out, _safe_url(db), packed)
     for f in [] if args.readme else report.findings:  # with --readme, the report's verdicts instead
         console.print(f"({f.number}) {f.claim}: [bold]{f.verdict_text}[/]", soft_wrap=True)
     written = [str(path)]
     if args.readme:  # the report: README, figures/, PROVENANCE.md and the open data beside the database
         from bench.report import campaign_report
 
-        files, verdicts = campaign_report.write(report, Store(db), Path(args.readme), Path(args.out),
+        files, verdicts = campaign_report.write(report, Store(db, read_only=True), Path(args.readme), Path(args.out),
                                                 path, plan)
         for v in verdicts:
             console.print(f"claim {v.key}: {v.claim}: [bold]{v.word}[/]", soft_wrap=True)

@@ -73,31 +73,38 @@ def plan_run(args) -> tuple[list, str]:
         overrides.append(f"total_steps={args.steps}")
     if args.eval_every:
         overrides.append(f"eval_every={args.eval_every}")
-    algos = []
+    algos, notes = [], []
     for s in specs:
         cfg = apply_overrides(s.config(), overrides)
         name = registry.name_for(cfg)  # runs are named by their config, also after --set
         if name != s.id:
-            print(f"note: with --set {' '.join(args.set)}, {s.id} is {name}", file=sys.stderr)
+            notes.append(f"note: with --set {' '.join(args.set)}, {s.id} is {name}")
         algos.append((name, dataclasses.replace(cfg, algo=name)))
+    from bench.run.resources import check_grid_size
+
+    try:
+        check_grid_size(len(algos), len(envs), args.seeds or 1)
+    except ValueError as exc:
+        raise BadInput(f"--seeds {args.seeds or 1}: {exc}") from None
     grid = make_grid(algos, envs, list(range(args.seeds or 1)), suite=suite.name if suite else None)
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
 
     db = args.db or default_db(args.out)
     if sqlite_file(db) == "":
         raise BadInput(f"--db {db}: an in-memory SQLite database cannot be shared by the worker processes; "
                        "give a file (sqlite:///PATH) or a server URL")
-    from bench.run.grid import check_resources
+    from bench.run.resources import check_resources
     from bench.run.worker import checkpoint_root
 
-    if getattr(args, "estimate", False):  # planning a grid for another machine (a cluster) is not refused here
-        return grid, db
-    try:
-        # on a Ray cluster (--ray-address) the runs' memory is the nodes', not this machine's: one run must fit
-        workers = 1 if getattr(args, "ray_address", None) else args.workers
-        check_resources(grid, workers, args.checkpoint_dir or checkpoint_root(db, args.out))
-    except (MemoryError, OSError) as exc:
-        raise BadInput(str(exc)) from None
+    if not getattr(args, "estimate", False):  # planning a grid for another machine (a cluster) is not refused here
+        try:
+            # on a Ray cluster (--ray-address) the runs' memory is the nodes', not this machine's: one run must fit
+            workers = 1 if getattr(args, "ray_address", None) else args.workers
+            check_resources(grid, workers, args.checkpoint_dir or checkpoint_root(db, args.out), sqlite_file(db))
+        except (MemoryError, OSError) as exc:
+            raise BadInput(str(exc)) from None
+    for line in notes:  # only once every input is good: bad input is one line
+        print(line, file=sys.stderr)
     return grid, db
 
 
@@ -126,6 +133,7 @@ def make_executor(args):
 
 
 def cmd_run(args, console: Console) -> int:
+    from bench.run.engine import NoSpace
     from bench.run.grid import RunSpec, same_runs_by_config
     from bench.run.leases import live_owner
     from bench.run.progress import LiveView
@@ -184,9 +192,13 @@ def cmd_run(args, console: Console) -> int:
     bad = {rid: st for rid, st in results.items() if st not in ("done", "held")}
     done = sum(1 for st in results.values() if st == "done")
     console.print(f"[bold]finished:[/] {done} done, {len(bad)} failed or diverged")
+    full = []
     for rid, st in bad.items():
         err = (store.get_run(rid) or {}).get("error") or ""
         console.print(f"  [red]{st}[/] {rid}: {err.splitlines()[0] if err else ''}")
+        full += [err.splitlines()[0]] if err.startswith(NoSpace.PREFIX) else []
+    if full:  # the disk is full where checkpoints go: later runs cannot be saved either
+        raise NoSpace(message=full[0])
     if not args.no_leaderboard:
         from bench.report import leaderboard  # SciPy, matplotlib: only when it is written
 
@@ -198,19 +210,20 @@ def cmd_run(args, console: Console) -> int:
 def estimate_run(args, console: Console) -> int:
     """``bench run --estimate``: the grid's estimated cost (``--calibrate``: measured first); writes no run."""
     from bench.run import estimate
+    from bench.run.engine import sqlite_file
     from bench.run.grid import RunSpec, same_runs_by_config
-    from bench.run.storage import Store, sqlite_file
+    from bench.run.storage import Store
 
     if args.resume and not (args.suite or args.envs or args.algos):
         db = args.db or default_db(args.out)
         require_db(db)
-        store = Store(db)
+        store = Store(db, read_only=True)
         grid = [RunSpec(r["id"], r["algo"], r["env"], r["seed"], r["config"], r.get("suite"))
                 for r in store.runs(status=("queued", "running", "failed"))]
     else:
         grid, db = plan_run(args)
         path = sqlite_file(db)
-        store = Store(db) if path is None or os.path.exists(path) else None  # creates no database
+        store = Store(db, read_only=True) if path is None or os.path.exists(path) else None  # creates no database
         if store is not None:
             grid = same_runs_by_config(grid, store.runs())
     rows = {r["id"]: r for r in store.runs()} if store is not None else {}
@@ -231,7 +244,7 @@ def estimate_run(args, console: Console) -> int:
 
 def cmd_db(args, console: Console) -> int:
     from bench.run import archive
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
 
     db = args.db or default_db(args.out)
     path = sqlite_file(db)

@@ -7,6 +7,7 @@ from pathlib import Path
 from rich.console import Console
 
 from bench.cli.common import BadInput, default_db, guard_campaign, writable_dir
+from bench.cli.parser import INT64_MAX
 from bench.cli.run import check_executor_flags, make_executor
 
 
@@ -22,7 +23,7 @@ def cmd_tune(args, console: Console) -> int:
 def _tune_plan(args):
     """Validate every input of ``bench tune`` (raise on bad input, write nothing)."""
     import suites
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
     from bench.tune import storage as tstore
     from bench.tune import study as tune
     from bench.tune.space import Space, parse_family
@@ -34,8 +35,16 @@ def _tune_plan(args):
     env = suites.resolve_env_id(args.env)
     if args.seeds < 2:
         raise BadInput(f"--seeds {args.seeds}: a trial averages K >= 2 seeds")
-    if args.retry_failed < 0:
-        raise BadInput("--retry-failed must be >= 0")
+    if not 0 <= args.retry_failed <= INT64_MAX:
+        raise BadInput(f"--retry-failed {args.retry_failed}: expected an integer from 0 to {INT64_MAX:,}")
+    if args.study is not None:
+        tstore.check_study_name(args.study)
+    from bench.run.resources import check_grid_size
+
+    try:
+        check_grid_size(1, 1, args.seeds)
+    except ValueError as exc:
+        raise BadInput(f"--seeds {args.seeds}: {exc}") from None
     kind = tstore.check_storage(args.storage)
     db = args.db or (args.storage if kind in ("sqlite", "postgresql") else default_db(args.out))
     tstore.check_db(db)
@@ -55,7 +64,54 @@ def _tune_plan(args):
         if args.trials > size:  # the grid sampler would stop early, and add repeats on every re-run
             dims = " × ".join(f"{len(v)} {k}" for k, v in plan.space.grid().items())
             raise BadInput(f"--sampler grid: the grid has {size} point(s) ({dims}); give --trials {size} or fewer")
+    _check_resources(args, plan)
     return plan
+
+
+def _check_resources(args, plan) -> None:
+    """Bad input unless a trial's largest runs fit in memory at once and every trial's checkpoints and rows fit on
+    disk (:func:`bench.run.resources.check_resources`)."""
+    from bench.run.engine import sqlite_file
+    from bench.run.resources import check_resources
+
+    specs = _largest_trial_runs(plan)
+    if not specs:
+        return
+    workers = 1 if args.ray_address else min(args.workers, plan.seeds)
+    try:
+        check_resources(specs, workers, args.checkpoint_dir or plan.out, sqlite_file(plan.db), copies=plan.trials)
+    except (MemoryError, OSError) as exc:
+        raise BadInput(str(exc)) from None
+
+
+def _largest_trial_runs(plan) -> list:
+    """The runs (seeds 0..K-1) of the study's largest trial configs: n at HI, ranges at their high end, every
+    combination of the listed choices (configs no trial can have are left out: such a trial fails alone)."""
+    import dataclasses
+    import itertools
+
+    from algorithms import registry
+    from bench.run.grid import make_grid
+    from bench.tune.space import BadTuneInput, effective_mixture, trial_config
+
+    space = plan.space
+    fixed = {"n": space.n_high, "mixture": effective_mixture(space.n_high, space.mixtures[0])}
+    lists = []
+    for p in space.params:
+        if p.kind == "choice":
+            lists.append([(p.name, c) for c in p.choices])
+        else:
+            fixed[p.name] = int(p.high) if p.kind == "int" else p.high
+    combos = list(itertools.islice(itertools.product(*lists), 256))
+    specs = []
+    for combo in combos:
+        try:
+            cfg = trial_config(plan.base, {**fixed, **dict(combo)})
+        except BadTuneInput:
+            continue
+        name = registry.name_for(cfg)
+        specs += make_grid([(name, dataclasses.replace(cfg, algo=name))], [plan.env], list(range(plan.seeds)))
+    return specs
 
 
 def _tune_command(args) -> str:
@@ -81,7 +137,8 @@ def _tune(args, console: Console) -> int:
     if args.report:
         if not args.study:
             raise BadInput("--report needs --study NAME")
-        tstore.check_storage(args.storage)
+        tstore.check_study_name(args.study)
+        tstore.check_storage(args.storage, write=False)
         writable_dir(args.out)
         out_dir = Path(args.out) / "studies" / args.study
         paths = report.write(tune.load_existing(args.study, args.storage), out_dir)
@@ -93,6 +150,7 @@ def _tune(args, console: Console) -> int:
 
     executor = make_executor(args)
 
+    tstore.check_not_foreign(plan.storage)  # another program's database: refused before anything is written
     store = Store(plan.db)  # a run database that cannot be opened is bad input before the study storage is made
     study = tune.load_or_create(plan)
     have = tune.counts(study)

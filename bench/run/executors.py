@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 import time
 from collections.abc import Callable
 from multiprocessing.connection import wait
 from typing import Protocol
 
+from bench.run.engine import NoSpace
 from bench.run.grid import RunSpec
 from bench.run.worker import execute
 
@@ -82,7 +84,13 @@ def _worker(spec: RunSpec, db_url: str, results_dir: str, events, environ: dict[
     os.environ.update(environ)
     for key in ONE_THREAD:
         os.environ.setdefault(key, "1")
-    execute(spec, db_url, results_dir, events)
+    try:
+        execute(spec, db_url, results_dir, events)
+    except NoSpace as exc:  # before the run was claimed (after, execute records it): one line, not a traceback
+        print(f"overbench: run {spec.run_id}: {exc}", file=sys.stderr, flush=True)
+        sys.exit(1)
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group; bench itself reports it
+        sys.exit(130)
 
 
 def start_forkserver(warm: bool = False):

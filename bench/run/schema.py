@@ -1,5 +1,6 @@
 """The run database's tables (SQLAlchemy Core; DESIGN.md §5), shared by :mod:`bench.run.storage` and
-:mod:`bench.run.leases`."""
+:mod:`bench.run.leases`, its schema version, and the check that a database is overbench's
+(:func:`schema_state`) before anything is written to it."""
 
 from __future__ import annotations
 
@@ -106,6 +107,15 @@ run_stats_table = sa.Table(
     sa.Column("value", sa.Float, nullable=True),
 )
 
+schema_table = sa.Table(  # one row: the schema version this database was last brought up to
+    "overbench_schema",
+    metadata,
+    sa.Column("version", sa.Integer, primary_key=True),
+)
+SCHEMA_VERSION = 2
+"""Version of the tables above. 1: a database from before :data:`schema_table` existed (recognised by its
+``runs`` columns; it may lack :data:`ADDED_COLUMNS`). 2: ``overbench_schema`` holds the version."""
+
 reference_scores_table = sa.Table(
     "reference_scores",
     metadata,
@@ -114,3 +124,53 @@ reference_scores_table = sa.Table(
     sa.Column("value", sa.Float, nullable=False),
     sa.Column("detail", JSONText, nullable=True),  # how it was measured (episodes, seed, std, versions)
 )
+
+
+# --------------------------------------------------------------------------------------------- whose database
+OPTUNA_TABLES = frozenset({
+    "alembic_version", "studies", "study_directions", "study_system_attributes", "study_user_attributes",
+    "trial_heartbeats", "trial_intermediate_values", "trial_params", "trial_system_attributes",
+    "trial_user_attributes", "trial_values", "trials", "version_info"})
+"""An Optuna RDB storage's tables: ``bench tune`` keeps its study in the run database by default."""
+
+
+def _theirs(flag: str) -> str:
+    return "an Optuna storage" if flag == "--storage" else "an overbench database"
+
+
+class ForeignDatabase(ValueError):
+    """The database belongs to another program (or a newer overbench): nothing may be written to it."""
+
+
+def schema_state(conn: sa.Connection, where: str, flag: str = "--db") -> str:
+    """``"new"`` (no overbench table yet), ``"old"`` (an overbench database to bring up to
+    :data:`SCHEMA_VERSION`) or ``"current"``; raise :class:`ForeignDatabase` (one line naming ``where``) for a
+    database another program's tables fill, or one a newer overbench wrote (``flag``: the option that named it, for
+the message). Only reads."""
+    insp = sa.inspect(conn)
+    version = None
+    tables = {t for t in insp.get_table_names() if not t.startswith("sqlite_")}
+    ours = {name: table for name, table in metadata.tables.items() if name in tables}
+    if schema_table.name in ours:
+        versions = [int(v) for v in conn.execute(sa.select(schema_table.c.version)).scalars()]
+        version = max(versions, default=0)
+        if version > SCHEMA_VERSION:
+            raise ForeignDatabase(f"{where} was written by a newer overbench (schema {version}; this one knows up "
+                                  f"to {SCHEMA_VERSION}): upgrade overbench to use it")
+    for name, table in ours.items():
+        have = {c["name"] for c in insp.get_columns(name)}
+        want = {c.name for c in table.columns} - (set(ADDED_COLUMNS) if name == "runs" else set())
+        if not want <= have:
+            missing = sorted(want - have)
+            shown = ", ".join(missing[:4]) + (", …" if len(missing) > 4 else "")
+            raise ForeignDatabase(f"{where} is not an overbench database: its table {name!r} lacks overbench's "
+                                  f"columns ({shown}); give {flag} a new file or {_theirs(flag)}")
+    others = sorted(tables - set(metadata.tables) - OPTUNA_TABLES)
+    if others and runs_table.name not in ours:
+        shown = ", ".join(others[:5]) + (f" and {len(others) - 5} more" if len(others) > 5 else "")
+        raise ForeignDatabase(f"{where} is not an overbench database (it holds other tables: {shown}); "
+                              f"give {flag} a new file or {_theirs(flag)}")
+    if not ours:
+        return "new"
+    complete = set(ours) == set(metadata.tables) and {c["name"] for c in insp.get_columns("runs")} >= set(ADDED_COLUMNS)
+    return "current" if complete and schema_table.name in ours and version == SCHEMA_VERSION else "old"

@@ -1,69 +1,76 @@
 """Results database: runs, their metrics, and per-run scalar stats (DESIGN.md §5).
 
-One URL (``sqlite:///results/overbench.db``, or ``postgresql://...`` on a cluster) names the database;
-the schema is SQLAlchemy Core and runs unchanged on both. Tables: ``runs`` (one row per run, keyed by a
-deterministic id from the caller), ``metrics`` (long ``(run_id, step, name) -> value``, so a new metric
-needs no migration) and ``run_stats`` (``(run_id, name) -> value``: per-run totals and averages).
+One URL (``sqlite:///results/overbench.db``, or ``postgresql://...`` on a cluster) names the database
+(:mod:`bench.run.engine`); the schema (:mod:`bench.run.schema`) is SQLAlchemy Core and runs unchanged on both.
+Tables: ``runs`` (one row per run, keyed by a deterministic id from the caller), ``metrics`` (long
+``(run_id, step, name) -> value``, so a new metric needs no migration) and ``run_stats`` (``(run_id, name) ->
+value``: per-run totals and averages).
 
-Several writer *processes* may share one SQLite file, each with its own ``Store``. SQLite connections are
-never pooled (``NullPool``, so nothing crosses a ``fork``), run in WAL mode with a 30 s busy timeout, and
-start write transactions with ``BEGIN IMMEDIATE`` (a read-then-write transaction cannot deadlock); a
-write that still finds the database locked is retried with exponential backoff.
+Opening a database first checks that it is overbench's (:func:`bench.run.schema.schema_state`), before
+anything is written: another program's database is refused, whole. A writable store then brings an older
+overbench database up to the current schema; a read-only one (``read_only=True``: the reading commands) never
+writes, and reads an older database as it is (a column or table it lacks reads as empty).
+
+Several writer *processes* may share one SQLite file, each with its own ``Store``: SQLite in WAL mode, a
+write that still finds the database locked is retried with exponential backoff, and a write that finds the
+disk full raises :class:`~bench.run.engine.NoSpace` (one line: ``no space left on <folder>``).
 """
 
 from __future__ import annotations
 
 import copy
 import math
-import os
 import random
 import time
-import weakref
 from collections.abc import Callable, Iterable
 from datetime import datetime, timezone
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 import sqlalchemy as sa
-from sqlalchemy import event
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.engine import Connection, Engine, make_url
-from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, OperationalError
-from sqlalchemy.pool import NullPool, StaticPool
+from sqlalchemy.engine import Connection
+from sqlalchemy.exc import DBAPIError
 
+from bench.run.engine import (
+    SUPPORTED_DIALECTS,
+    BadDatabaseURL,
+    NoSpace,
+    is_create_race,
+    is_locked,
+    make_engine,
+    no_space,
+    one_line,
+    set_wal,
+    sqlite_file,
+)
+from bench.run.frames import Frames
 from bench.run.schema import (
     ADDED_COLUMNS,
+    SCHEMA_VERSION,
+    ForeignDatabase,
     metadata,
     metrics_table,
     reference_scores_table,
     run_events_table,
     run_stats_table,
     runs_table,
+    schema_state,
+    schema_table,
     trial_runs_table,
 )
 
-if TYPE_CHECKING:
-    import pandas as pd
-
-__all__ = ["ADDED_COLUMNS", "STATUSES", "BadDatabaseURL", "Store", "make_engine", "metadata", "metrics_table",
-           "reference_scores_table", "run_events_table", "run_stats_table", "runs_table", "sqlite_file",
-           "trial_runs_table"]
+__all__ = ["ADDED_COLUMNS", "STATUSES", "SUPPORTED_DIALECTS", "BadDatabaseURL", "NoSpace", "Store", "make_engine",
+           "metadata", "metrics_table", "reference_scores_table", "run_events_table", "run_stats_table", "runs_table",
+           "sqlite_file", "trial_runs_table"]
 
 DEFAULT_URL = "sqlite:///results/overbench.db"
 STATUSES = ("queued", "running", "done", "failed", "diverged")
-SUPPORTED_DIALECTS = ("sqlite", "postgresql")
 WRITE_TRIES = 10
 """Attempts per write transaction before a lock error is re-raised."""
 
 T = TypeVar("T")
 
 
-class BadDatabaseURL(ValueError):
-    """The database URL cannot be used (unparsable, unsupported dialect, unwritable SQLite path)."""
-
-
-
-# --------------------------------------------------------------------------------------------- engine setup
 def _utcnow() -> datetime:
     return datetime.now(timezone.utc)
 
@@ -76,132 +83,71 @@ def _as_value(value: float | None) -> float | None:
     return None if math.isnan(value) else value
 
 
-def _is_locked(err: DBAPIError) -> bool:
-    """A transient conflict with another writer (SQLite lock, PostgreSQL deadlock/serialization failure)."""
-    msg = str(err.orig).lower()
-    return isinstance(err, OperationalError) and any(
-        s in msg for s in ("locked", "busy", "deadlock", "could not serialize")
-    )
-
-
-def _is_create_race(err: DBAPIError) -> bool:
-    """Lock, or another process created the same table between our check and our CREATE."""
-    msg = str(err.orig).lower()
-    return _is_locked(err) or "already exists" in msg or "duplicate key" in msg
-
-
-def _one_line(err: BaseException) -> str:
-    text = str(getattr(err, "orig", None) or err).strip()
-    return text.splitlines()[0] if text else type(err).__name__
-
-
-def _sqlite_file(url: sa.URL) -> str:
-    """The file of a parsed SQLite URL, '' for an in-memory database."""
-    db = url.database or ""
-    return "" if db == ":memory:" or db.startswith("file::memory:") else db
-
-
-def sqlite_file(url: str) -> str | None:
-    """The file of a SQLite URL ('' for an in-memory database); None for other backends."""
-    try:
-        parsed = make_url(url)
-    except (ArgumentError, ValueError):
-        raise BadDatabaseURL(f"cannot parse database URL {url!r}") from None
-    return _sqlite_file(parsed) if parsed.get_backend_name() == "sqlite" else None
-
-
-def _sqlite_engine(url: sa.URL) -> Engine:
-    """An engine for a SQLite URL: WAL, busy timeout and ``BEGIN IMMEDIATE`` for write transactions."""
-    db = _sqlite_file(url)
-    in_memory = not db
-    if not in_memory:
-        path = Path(db)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise BadDatabaseURL(f"cannot create directory {path.parent} for {url}: {e.strerror}") from None
-        if not os.access(path.parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-            raise BadDatabaseURL(f"SQLite file {path} is not writable")
-    engine = sa.create_engine(
-        url,
-        connect_args={"timeout": 30, "check_same_thread": False},
-        poolclass=StaticPool if in_memory else NullPool,
-    )
-
-    @event.listens_for(engine, "connect")
-    def _on_connect(dbapi_conn, _record) -> None:
-        dbapi_conn.isolation_level = None  # we emit BEGIN ourselves (see _on_begin)
-        cur = dbapi_conn.cursor()
-        cur.execute("PRAGMA busy_timeout=30000")
-        if not in_memory:
-            cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute("PRAGMA synchronous=NORMAL")
-        cur.execute("PRAGMA foreign_keys=ON")
-        cur.close()
-
-    @event.listens_for(engine, "begin")
-    def _on_begin(conn: Connection) -> None:
-        write = conn.get_execution_options().get("overbench_write", False)
-        conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
-
-    return engine
-
-
-def make_engine(url: str) -> Engine:
-    """Validate ``url`` and build an engine for it; raises ``BadDatabaseURL`` with a one-line message."""
-    try:
-        parsed = make_url(url)
-    except (ArgumentError, ValueError):
-        raise BadDatabaseURL(f"cannot parse database URL {url!r}") from None
-    from bench.run.postgres import with_available_driver
-
-    parsed = with_available_driver(parsed)  # postgresql:// → psycopg 3 when psycopg2 is absent
-    backend = parsed.get_backend_name()
-    if backend not in SUPPORTED_DIALECTS:
-        raise BadDatabaseURL(f"unsupported database {backend!r}; use sqlite:///PATH or postgresql://...")
-    try:
-        if parsed.get_dialect().is_async:
-            raise BadDatabaseURL(f"async driver {parsed.drivername!r} is not supported; use a sync driver")
-        if backend == "sqlite":
-            return _sqlite_engine(parsed)
-        timeout = {"timeout": 30} if parsed.get_driver_name() == "pg8000" else {"connect_timeout": 30}
-        engine = sa.create_engine(parsed, pool_pre_ping=True, connect_args=timeout)
-    except (NoSuchModuleError, ImportError) as e:
-        raise BadDatabaseURL(f"no driver for {parsed.drivername!r}: {_one_line(e)}") from None
-    if hasattr(os, "register_at_fork"):  # a forked child must not reuse the parent's pooled sockets
-        ref = weakref.ref(engine)
-        os.register_at_fork(after_in_child=lambda: (e := ref()) is not None and e.dispose(close=False))
-    return engine
-
-
 # --------------------------------------------------------------------------------------------- the store
-class Store:
+class Store(Frames):
     """Runs, metrics and run stats in one SQL database (SQLite or PostgreSQL).
 
     Args:
-        url: SQLAlchemy database URL. For a SQLite file, its parent directory is created.
+        url: SQLAlchemy database URL. For a SQLite file, its parent directory is created (not read-only).
+        read_only: open an existing database only to read it: nothing is created, migrated or written (a write
+            raises ``RuntimeError``; reference scores it is given stay in memory).
+
+    Raises:
+        BadDatabaseURL: the URL cannot be used, or the database is not overbench's (nothing was written to it).
+        NoSpace: bringing the database up to the current schema found the disk full.
     """
 
     fence: Callable[[Connection], None] | None = None
     """Run first in every write transaction (:meth:`fenced`); it raises to abort the write."""
 
-    def __init__(self, url: str = DEFAULT_URL):
+    def __init__(self, url: str = DEFAULT_URL, read_only: bool = False):
         self.url = url
-        self.engine = make_engine(url)
+        self.read_only = read_only
+        self.engine = make_engine(url, read_only=read_only)
         self._upsert_insert = postgresql.insert if self.engine.dialect.name == "postgresql" else sqlite.insert
+        self._scores: dict[tuple[str, str], dict] = {}  # read-only: reference scores measured, not stored
+        where = self.engine.url.render_as_string(hide_password=True)
         try:
-            self._write(lambda conn: metadata.create_all(conn, checkfirst=True), retry_if=_is_create_race)
-            self._write(self._add_columns, retry_if=_is_create_race)
+            with self.engine.connect() as conn:  # a read: nothing is written to a database that is not ours
+                state = schema_state(conn, where)
+            if read_only:
+                self._present = self._present_columns()
+            elif state != "current":
+                self._write(lambda conn: self._bring_up(conn, where), retry_if=is_create_race)
+            if not read_only:
+                set_wal(self.engine)
+        except ForeignDatabase as e:
+            self.engine.dispose()
+            raise BadDatabaseURL(str(e)) from None
         except DBAPIError as e:
             self.engine.dispose()
-            raise BadDatabaseURL(f"cannot open {self}: {_one_line(e)}") from None
+            full = no_space(self.engine, e)
+            if full is not None:
+                raise full from None
+            raise BadDatabaseURL(f"cannot open {where}: {one_line(e)}") from None
 
     @staticmethod
-    def _add_columns(conn: Connection) -> None:
+    def _bring_up(conn: Connection, where: str) -> None:
+        """Create the missing tables and columns and record :data:`SCHEMA_VERSION`, in one write transaction
+        that first checks again (in its lock) that the database is overbench's."""
+        if schema_state(conn, where) == "current":
+            return
+        metadata.create_all(conn, checkfirst=True)
         have = {c["name"] for c in sa.inspect(conn).get_columns("runs")}
         for name, kind in ADDED_COLUMNS.items():
             if name not in have:
                 conn.execute(sa.text(f"ALTER TABLE runs ADD COLUMN {name} {kind}"))
+        conn.execute(sa.delete(schema_table))
+        conn.execute(sa.insert(schema_table).values(version=SCHEMA_VERSION))
+
+    def _present_columns(self) -> dict[str, set[str]]:
+        """Table -> its columns, for the tables this (read-only, maybe older) database has."""
+        with self.engine.connect() as conn:
+            insp = sa.inspect(conn)
+            return {t: {c["name"] for c in insp.get_columns(t)} for t in insp.get_table_names() if t in metadata.tables}
+
+    def _has(self, table: sa.Table) -> bool:
+        return not self.read_only or table.name in self._present
 
     def __repr__(self) -> str:
         return f"Store({self.engine.url.render_as_string(hide_password=True)!r})"
@@ -222,8 +168,11 @@ class Store:
         twin.fence = fence
         return twin
 
-    def _write(self, fn: Callable[[Connection], T], retry_if: Callable[[DBAPIError], bool] = _is_locked) -> T:
-        """Run ``fn(conn)`` in one write transaction (after :attr:`fence`), retrying with backoff while locked."""
+    def _write(self, fn: Callable[[Connection], T], retry_if: Callable[[DBAPIError], bool] = is_locked) -> T:
+        """Run ``fn(conn)`` in one write transaction (after :attr:`fence`), retrying with backoff while locked;
+        a full disk raises :class:`~bench.run.engine.NoSpace`."""
+        if self.read_only:
+            raise RuntimeError(f"{self} is read-only")
         for attempt in range(WRITE_TRIES):
             try:
                 with self.engine.connect() as conn:
@@ -233,14 +182,32 @@ class Store:
                             self.fence(conn)
                         return fn(conn)
             except DBAPIError as e:
+                full = no_space(self.engine, e)
+                if full is not None:
+                    raise full from None
                 if not retry_if(e) or attempt == WRITE_TRIES - 1:
                     raise
                 time.sleep(min(2.0, 0.02 * 2**attempt) * (0.5 + random.random()))
         raise AssertionError("unreachable")
 
-    def _read(self, query: sa.Executable) -> list[dict]:
-        with self.engine.connect() as conn:
-            return [dict(row) for row in conn.execute(query).mappings()]
+    def _read(self, query: sa.Executable, *tables: sa.Table) -> list[dict]:
+        """The rows of ``query``; none where a read-only older database lacks one of its ``tables``."""
+        if not all(self._has(t) for t in tables):
+            return []
+        try:
+            with self.engine.connect() as conn:
+                return [dict(row) for row in conn.execute(query).mappings()]
+        except DBAPIError as e:  # in WAL mode a reader may need to create the -shm file
+            full = no_space(self.engine, e)
+            if full is not None:
+                raise full from None
+            raise
+
+    def _runs_query(self) -> sa.Select:
+        """``SELECT`` every runs column; in a read-only older database, the columns it lacks as NULL."""
+        r = runs_table
+        have = self._present.get("runs", set()) if self.read_only else None
+        return sa.select(*(c if have is None or c.name in have else sa.null().label(c.name) for c in r.columns))
 
     # -- runs ---------------------------------------------------------------------------------------------
     def upsert_run(
@@ -277,16 +244,16 @@ class Store:
         return self._write(txn)
 
     def get_run(self, run_id: str) -> dict | None:
-        rows = self._read(sa.select(runs_table).where(runs_table.c.id == run_id))
+        rows = self._read(self._runs_query().where(runs_table.c.id == run_id), runs_table)
         return rows[0] if rows else None
 
     def runs(self, status: str | Iterable[str] | None = None) -> list[dict]:
         """All runs (sorted by id), optionally only those with the given status or statuses."""
-        query = sa.select(runs_table).order_by(runs_table.c.id)
+        query = self._runs_query().order_by(runs_table.c.id)
         if status is not None:
             wanted = [status] if isinstance(status, str) else list(status)
             query = query.where(runs_table.c.status.in_(wanted))
-        return self._read(query)
+        return self._read(query, runs_table)
 
     def _update_run(self, run_id: str, **values: Any) -> None:
         stmt = sa.update(runs_table).where(runs_table.c.id == run_id).values(**values)
@@ -323,7 +290,7 @@ class Store:
 
     def has_run_stats(self, run_id: str) -> bool:
         t = run_stats_table
-        return bool(self._read(sa.select(t.c.name).where(t.c.run_id == run_id).limit(1)))
+        return bool(self._read(sa.select(t.c.name).where(t.c.run_id == run_id).limit(1), t))
 
     def set_step(self, run_id: str, step: int) -> None:
         """Record the last completed environment step (the resume point)."""
@@ -350,7 +317,7 @@ class Store:
     def metric_steps(self, run_id: str, name: str = "eval_return") -> set[int]:
         """The steps at which ``run_id`` has a row for metric ``name``."""
         m = metrics_table
-        rows = self._read(sa.select(m.c.step).where(m.c.run_id == run_id, m.c.name == name))
+        rows = self._read(sa.select(m.c.step).where(m.c.run_id == run_id, m.c.name == name), m)
         return {int(r["step"]) for r in rows}
 
     def truncate_metrics(self, run_id: str, after_step: int) -> int:
@@ -373,52 +340,23 @@ class Store:
     def events(self, run_id: str | None = None) -> list[dict]:
         t = run_events_table
         query = sa.select(t).order_by(t.c.id)
-        return self._read(query if run_id is None else query.where(t.c.run_id == run_id))
+        return self._read(query if run_id is None else query.where(t.c.run_id == run_id), t)
 
     # -- reference scores (normalisation of the leaderboard's aggregates) -------------------------------------
     def set_reference_score(self, env: str, kind: str, value: float, detail: dict | None = None) -> None:
+        """Store a measured reference score; a read-only store keeps it for its own reads and writes nothing."""
+        if self.read_only:
+            self._scores[(env, kind)] = {"value": float(value), "detail": detail or {}}
+            return
         self._upsert_values(reference_scores_table,
                             [{"env": env, "kind": kind, "value": float(value), "detail": detail}])
 
     def reference_scores(self, kind: str = "random") -> dict[str, dict]:
         """env -> {"value": float, "detail": dict} of every stored score of ``kind``."""
         t = reference_scores_table
-        rows = self._read(sa.select(t).where(t.c.kind == kind))
-        return {r["env"]: {"value": r["value"], "detail": r["detail"] or {}} for r in rows}
-
-    # -- frames -------------------------------------------------------------------------------------------
-    def _wide_frame(self, table: sa.Table, index: list[str], run_ids: Iterable[str] | None) -> pd.DataFrame:
-        """Pivot a long ``(run_id, [step,] name, value)`` table into one column per name, run info joined."""
-        import pandas as pd  # here, not at import: a run's worker process writes rows and never needs it
-
-        r = runs_table
-        index_cols = [r.c[c] if c in ("algo", "env", "seed") else table.c[c] for c in index]
-        query = sa.select(*index_cols, table.c.name, table.c.value).join(r, r.c.id == table.c.run_id)
-        if run_ids is not None:
-            query = query.where(table.c.run_id.in_(list(run_ids)))
-        long = pd.DataFrame(self._read(query), columns=[*index, "name", "value"])
-        if long.empty:
-            return pd.DataFrame(columns=index)
-        long["value"] = long["value"].astype(float)
-        wide = long.pivot(index=index, columns="name", values="value")
-        wide = wide[sorted(wide.columns)].reset_index()
-        wide.columns.name = None
-        sort_by = ["run_id", "step"] if "step" in index else ["run_id"]
-        return wide.sort_values(sort_by, kind="stable").reset_index(drop=True)
-
-    def metrics_frame(self, run_ids: Iterable[str] | None = None) -> pd.DataFrame:
-        """Columns ``run_id, algo, env, seed, step`` + one float column per metric; sorted by run_id, step."""
-        return self._wide_frame(metrics_table, ["run_id", "algo", "env", "seed", "step"], run_ids)
-
-    def run_stats_frame(self, run_ids: Iterable[str] | None = None) -> pd.DataFrame:
-        """Columns ``run_id, algo, env, seed`` + one float column per stat name; sorted by run_id."""
-        return self._wide_frame(run_stats_table, ["run_id", "algo", "env", "seed"], run_ids)
-
-    def runs_frame(self, status: str | Iterable[str] | None = None) -> pd.DataFrame:
-        """One row per run, every ``runs`` column (config/versions as dicts); sorted by id."""
-        import pandas as pd
-
-        return pd.DataFrame(self.runs(status), columns=[c.name for c in runs_table.columns])
+        rows = self._read(sa.select(t).where(t.c.kind == kind), t)
+        stored = {r["env"]: {"value": r["value"], "detail": r["detail"] or {}} for r in rows}
+        return stored | {env: score for (env, k), score in self._scores.items() if k == kind and env not in stored}
 
     # -- Optuna trials (bench tune) -------------------------------------------------------------------------
     def link_trial_run(self, study: str, trial: int, run_id: str) -> None:
@@ -431,4 +369,4 @@ class Store:
         """``{"trial", "run_id"}`` rows of ``study``, sorted by trial and run id."""
         t = trial_runs_table
         query = sa.select(t.c.trial, t.c.run_id).where(t.c.study == study).order_by(t.c.trial, t.c.run_id)
-        return self._read(query)
+        return self._read(query, t)

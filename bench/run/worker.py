@@ -26,6 +26,7 @@ import traceback
 from pathlib import Path
 
 from algorithms.config import Config
+from bench.run.engine import NoSpace, is_disk_full
 from bench.run.grid import RunSpec, package_versions
 
 # -- checkpoints -------------------------------------------------------------------------------
@@ -34,7 +35,7 @@ CHECKPOINT_FORMAT = 2
 
 def checkpoint_root(db_url: str, out: str | Path) -> Path:
     """Where checkpoints live: beside a SQLite database file (``<db folder>``), else under ``out``."""
-    from bench.run.storage import sqlite_file
+    from bench.run.engine import sqlite_file
 
     path = sqlite_file(db_url)
     return Path(path).parent if path else Path(out)
@@ -67,7 +68,8 @@ def usable_checkpoint(state: dict | None, spec: RunSpec, store) -> dict | None:
 
 def save_checkpoint(path: Path, state: dict) -> None:
     """Write atomically with a checksum: a temp file in the same directory, fsync, then ``os.replace``
-    (the checkpoint it replaces becomes ``checkpoint.prev.pt``)."""
+    (the checkpoint it replaces becomes ``checkpoint.prev.pt``). A full disk raises
+    :class:`~bench.run.engine.NoSpace` (``no space left on <folder>``), the checkpoints before it untouched."""
     import torch
 
     buf = io.BytesIO()
@@ -76,9 +78,10 @@ def save_checkpoint(path: Path, state: dict) -> None:
     wrapper = {"format": CHECKPOINT_FORMAT, "sha256": hashlib.sha256(payload).hexdigest(),
                "config": config_digest(state.get("cfg") or {}),
                "step": int(state.get("counters", {}).get("step", 0)), "payload": payload}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".ckpt-", suffix=".tmp")
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".ckpt-", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             torch.save(wrapper, f)
             f.flush()
@@ -86,9 +89,23 @@ def save_checkpoint(path: Path, state: dict) -> None:
         if path.exists():
             os.replace(path, previous(path))
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as exc:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        if _disk_full(exc):  # torch's writer reports ENOSPC as "unexpected pos …", the OSError in its context
+            raise NoSpace(path.parent, "writing a checkpoint") from None
         raise
+
+
+def _disk_full(exc: BaseException | None) -> bool:
+    """``exc`` or an exception in its chain (cause, context) is a full disk."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if is_disk_full(exc):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def previous(path: Path) -> Path:
@@ -145,6 +162,19 @@ def _resume_state(spec: RunSpec, store, path: Path) -> tuple[dict | None, list[s
         if why is not None:
             problems.append(f"{candidate.name}: {why}")
     return None, problems
+
+
+def resume_note(logged: int, step: int, resumed: bool, problems: list[str]) -> str:
+    """What a resume that does not start where the rows end says: rows logged up to ``logged``, training
+    continues at ``step`` (from a checkpoint there if ``resumed``, else from scratch), ``problems`` with the
+    checkpoints that were passed over."""
+    text = f"progress logged up to step {logged:,}"
+    if problems:
+        text += "; " + "; ".join(problems)
+    if resumed:
+        return text + (f"; resuming from the checkpoint at step {step:,}"
+                       + (" (later rows are replaced)" if logged > step else ""))
+    return text + f"; no usable checkpoint: restarting from step {step:,} (later rows are replaced)"
 
 
 class RunawayGuard:
@@ -235,9 +265,8 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
                 trainer.load_state_dict(state)
             logged = max(store.metric_steps(spec.run_id), default=0)
             if problems or logged > trainer.step:
-                why = "; ".join(problems) or "no usable checkpoint"
-                note(trainer.step, f"run {spec.run_id}: progress logged up to step {logged:,} but {why}; "
-                                   f"restarting from step {trainer.step:,} (later rows are replaced)")
+                note(trainer.step, f"run {spec.run_id}: " + resume_note(logged, trainer.step, state is not None,
+                                                                        problems))
             start_step = trainer.step
             compute.attach(trainer)
             if state is not None and state.get("compute"):
@@ -270,11 +299,16 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
         return "held"
     except Diverged as exc:
         return _record_failure(data, spec.run_id, str(exc), "diverged", exc.step, emit)
+    except NoSpace as exc:
+        return _record_failure(data, spec.run_id, str(exc), "failed", trainer.step if trainer is not None else 0, emit)
     except Exception as exc:  # noqa: BLE001 - isolate the failure to this run
         message = f"{type(exc).__name__}: {exc}\n" + traceback.format_exc(limit=8)
         return _record_failure(data, spec.run_id, message, "failed", trainer.step if trainer is not None else 0, emit)
     finally:
-        release(store, spec.run_id, owner)
+        try:
+            release(store, spec.run_id, owner)
+        except NoSpace:  # the claim lapses with its lease (its owner, this process, is gone by then)
+            pass
         instrument.close()
         if trainer is not None:
             trainer.close()
@@ -290,6 +324,9 @@ def _record_failure(data, run_id: str, message: str, status: str, step: int, emi
         print(f"overbench: {exc}", flush=True)
         emit("held", step)
         return "held"
+    except NoSpace as exc:  # the database's disk is full: the status cannot be written (a re-run resumes it)
+        emit("note", step, f"run {run_id}: {message.splitlines()[0]}; {exc}: its status is not recorded")
+        status = "failed"
     emit(status, step)
     return status
 

@@ -105,6 +105,8 @@ def importances(study) -> dict[str, float]:
 
     try:
         with _quiet():
+            # "too few trials" / "quantiles select the same trials": the importances are then equal, as shown
+            warnings.simplefilter("ignore", UserWarning)
             imp = optuna.importance.get_param_importances(study, evaluator=_evaluator())
             return dict(sorted(imp.items(), key=lambda kv: (-kv[1], kv[0])))
     except (RuntimeError, ValueError):

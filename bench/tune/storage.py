@@ -4,13 +4,15 @@ with a heartbeat, and failing at once a trial whose process died on this host (r
 An RDB storage (SQLite, PostgreSQL, MySQL) gets Optuna's heartbeat: a trial silent for ``3 × heartbeat`` s is
 failed by the next process that looks; a journal file storage has none. Either way a RUNNING trial records its
 owner (``host:pid``, :data:`OWNER_ATTR`), and a dead owner of this host is recognised at once, by the same rule
-as a run's claim (:func:`bench.run.leases.dead_here`).
+as a run's claim (:func:`bench.run.leases.dead_here`); the runs of a trial failed so are failed too
+(:func:`release_failed_trials`: resumable, and no report counts them as running).
 """
 
 from __future__ import annotations
 
 import os
 import warnings
+from pathlib import Path
 
 from bench.tune.space import BadTuneInput
 
@@ -26,9 +28,11 @@ def journal_path(url: str) -> str | None:
     return None
 
 
-def check_storage(url: str) -> str:
-    """``"journal"`` or the RDB dialect of ``url``; bad input unless it is one Optuna can use."""
+def check_storage(url: str, write: bool = True) -> str:
+    """``"journal"`` or the RDB dialect of ``url``; bad input unless it is one Optuna can use (a journal file:
+    one that can be created or written, with ``write``). Writes nothing."""
     if journal_path(url) is not None:
+        _check_journal(url, journal_path(url), write)
         return "journal"
     if url.startswith("journal:"):
         raise BadTuneInput("--storage journal: needs a file, e.g. journal:results/studies.log")
@@ -59,13 +63,90 @@ def check_storage(url: str) -> str:
     return dialect
 
 
+def _check_journal(url: str, path: str, write: bool) -> None:
+    """Bad input if the journal file ``path`` is a folder, or (``write``) cannot be created or written."""
+    p = Path(path).absolute()
+    if p.is_dir():
+        raise BadTuneInput(f"--storage {url}: {path} is a folder; give a file, e.g. journal:{Path(path) / 'studies.log'}")
+    existing = next(q for q in (p, *p.parents) if q.exists())
+    if existing != p and not existing.is_dir():
+        raise BadTuneInput(f"--storage {url}: {existing} is a file, not a folder")
+    if write and not os.access(existing, os.W_OK):
+        why = "a read-only file system" if _read_only_fs(existing) else "not writable"
+        raise BadTuneInput(f"--storage {url}: {existing} is {why}")
+
+
+def _read_only_fs(path: Path) -> bool:
+    try:
+        return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
+
+
+def check_not_foreign(url: str) -> None:
+    """Bad input if the RDB storage ``url`` is another program's database (Optuna would add its tables to it):
+    its tables must be Optuna's, or overbench's (:func:`bench.run.schema.schema_state`: ``bench tune`` keeps a
+    study beside its runs by default). A SQLite file that does not exist yet is fine; nothing is created or written."""
+    import sqlalchemy as sa
+
+    from bench.run.postgres import resolve
+    from bench.run.schema import ForeignDatabase, schema_state
+
+    if journal_path(url) is not None:
+        return
+    parsed = sa.engine.make_url(resolve(url))
+    if parsed.get_backend_name() == "sqlite" and not os.path.isfile(parsed.database or ""):
+        return
+    engine = sa.create_engine(parsed, poolclass=sa.pool.NullPool)
+    try:
+        with engine.connect() as conn:
+            schema_state(conn, f"--storage {parsed.render_as_string(hide_password=True)}", "--storage")
+    except ForeignDatabase as exc:
+        raise BadTuneInput(str(exc).replace("is not an overbench database", "is another program's database")) from None
+    except sa.exc.SQLAlchemyError:
+        return  # unreachable or unreadable: open_storage says so in one line
+    finally:
+        engine.dispose()
+
+
+def stored_studies(url: str) -> list[str] | None:
+    """The study names an RDB storage holds, read without opening it through Optuna (which would create its
+    tables); None for a journal storage. Bad input if it cannot be read."""
+    import sqlalchemy as sa
+
+    from bench.run.postgres import resolve
+
+    if journal_path(url) is not None:
+        return None
+    engine = sa.create_engine(resolve(url), poolclass=sa.pool.NullPool)
+    try:
+        with engine.connect() as conn:
+            if not sa.inspect(conn).has_table("studies"):
+                return []
+            return sorted(conn.execute(sa.text("SELECT study_name FROM studies")).scalars())
+    except sa.exc.SQLAlchemyError as exc:
+        raise BadTuneInput(f"cannot read --storage {url}: {_one_line(getattr(exc, 'orig', None) or exc)}") from None
+    finally:
+        engine.dispose()
+
+
+STUDY_NAME_HELP = "a study name is one folder name under <out>/studies/ (no '/' or '\\', not '.' or '..')"
+
+
+def check_study_name(name: str) -> str:
+    """Bad input unless ``name`` is one path component (its summary goes to ``<out>/studies/<name>/``)."""
+    if not name.strip() or name in (".", "..") or any(c in name for c in "/\\\0"):
+        raise BadTuneInput(f"--study {name!r}: {STUDY_NAME_HELP}")
+    return name
+
+
 def check_db(url: str) -> None:
     """Bad input unless ``url`` is a run database ``bench run``'s store can open (SQLite or PostgreSQL, its
     driver installed); writes nothing (the storage is only touched once every input is checked)."""
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import ArgumentError
 
-    from bench.run.storage import SUPPORTED_DIALECTS
+    from bench.run.engine import SUPPORTED_DIALECTS
 
     try:
         parsed = make_url(url)
@@ -104,8 +185,11 @@ def open_storage(url: str, heartbeat: int = 10, retries: int = 0):
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # bench tune prints its own lines per trial
     path = journal_path(url)
     if path is not None:
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        return JournalStorage(JournalFileBackend(path))
+        try:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            return JournalStorage(JournalFileBackend(path))
+        except OSError as exc:
+            raise BadTuneInput(f"cannot open --storage {url}: {exc.strerror or exc}") from None
     from sqlalchemy.engine import make_url
 
     from bench.run.postgres import resolve
@@ -114,7 +198,10 @@ def open_storage(url: str, heartbeat: int = 10, retries: int = 0):
     parsed = make_url(url)
     kwargs = {}
     if parsed.get_backend_name() == "sqlite":
-        os.makedirs(os.path.dirname(os.path.abspath(parsed.database)), exist_ok=True)
+        try:
+            os.makedirs(os.path.dirname(os.path.abspath(parsed.database)), exist_ok=True)
+        except OSError as exc:
+            raise BadTuneInput(f"cannot open --storage {url}: {exc.strerror or exc}") from None
         kwargs = {"connect_args": {"timeout": 60}}
     callback = (lambda study, trial: retry(study, trial, retries)) if retries > 0 else None
     from sqlalchemy.exc import SQLAlchemyError
@@ -184,3 +271,26 @@ def fail_dead_owners(study, retries: int = 0) -> list[int]:
         if retries > 0:
             retry(study, study._storage.get_trial(t._trial_id), retries)
     return failed
+
+
+def release_runs(store, run_ids: list[str], why: str) -> list[str]:
+    """Mark failed (resumable: a later trial or ``bench run --resume`` continues them) the runs of ``run_ids``
+    that are neither finished nor held by a live process, so none reads "running" under a dead owner."""
+    from bench.run.leases import live_owner
+
+    released = []
+    for rid in run_ids:
+        row = store.get_run(rid) or {}
+        if row.get("status") in ("queued", "running") and not live_owner(row):
+            store.mark_failed(rid, why, step=row.get("step"))
+            released.append(rid)
+    return released
+
+
+def release_failed_trials(study, store, numbers: set[int], name: str) -> None:
+    """The runs of the trials in ``numbers`` that are FAIL now (their process died): :func:`release_runs`."""
+    for t in study.get_trials(deepcopy=False):
+        if t.number in numbers and t.state.name == "FAIL":
+            run_ids = t.user_attrs.get("run_ids") or [r["run_id"] for r in store.trial_runs(name) if
+                                                      r["trial"] == t.number]
+            release_runs(store, run_ids, f"interrupted: the process of trial {t.number} of study {name} died")

@@ -25,10 +25,20 @@ from algorithms import registry
 from algorithms.config import Config, ConfigError, apply_overrides
 from bench.report import stats
 from bench.report.model import LAST_K
+from bench.run.engine import NoSpace
 from bench.run.grid import RunSpec, machine_description, make_grid
 from bench.tune import DEFAULT_STORAGE, OBJECTIVES, PRUNERS, SAMPLERS  # noqa: F401 (also study's names)
 from bench.tune.space import BadTuneInput, Space, trial_config
-from bench.tune.storage import OWNER_ATTR, fail_dead_owners, journal_path, open_storage, this_owner
+from bench.tune.storage import (
+    OWNER_ATTR,
+    fail_dead_owners,
+    journal_path,
+    open_storage,
+    release_failed_trials,
+    release_runs,
+    stored_studies,
+    this_owner,
+)
 
 STARTUP_TRIALS = 5
 """Trials before TPE models the space and before the median pruner compares (rl-baselines3-zoo's 5)."""
@@ -192,6 +202,16 @@ class Objective:
                          list(range(self.plan.seeds)))
 
     def __call__(self, trial) -> float:
+        try:
+            return self._trial(trial)
+        except TrialFailed as exc:
+            trial.set_user_attr("error", str(exc))  # for the trial's line (Optuna's own log is off)
+            raise
+        except KeyboardInterrupt:  # Ctrl-C: the executor stopped the runs; they stay resumable
+            release_runs(self.store, trial.user_attrs.get("run_ids", []), "interrupted (Ctrl-C)")
+            raise
+
+    def _trial(self, trial) -> float:
         import optuna
 
         plan, store = self.plan, self.store
@@ -236,6 +256,9 @@ class Objective:
                                      f"{reporter.pruned_at}")
         rows = {rid: store.get_run(rid) or {} for rid in run_ids}
         bad = {rid: r for rid, r in rows.items() if r.get("status") != "done"}
+        full = [r["error"].splitlines()[0] for r in bad.values() if (r.get("error") or "").startswith(NoSpace.PREFIX)]
+        if full:  # not this trial's failure: no later trial can save its checkpoints either
+            raise NoSpace(message=full[0])
         if bad:
             rid, r = next(iter(bad.items()))
             error = (r.get("error") or "").splitlines()[:1]
@@ -254,7 +277,7 @@ def _finished_text(t) -> str:
     elif t.state.name == "PRUNED":
         what = f"pruned at step {t.user_attrs.get('pruned_at')}"
     else:
-        what = t.state.name.lower()
+        what = t.state.name.lower() + (f": {t.user_attrs['error']}" if t.user_attrs.get("error") else "")
     return f"trial {t.number} {t.user_attrs.get('algo', '')}: {what} in {seconds:.0f} s"
 
 
@@ -305,6 +328,9 @@ def load_existing(name: str, storage_url: str):
         path = make_url(storage_url).database if make_url(storage_url).get_backend_name() == "sqlite" else None
         if path is not None and not os.path.exists(path):
             raise BadTuneInput(f"no study storage at {storage_url} (run bench tune first or pass --storage)")
+        names = stored_studies(storage_url)  # read first: opening a storage through Optuna creates its tables
+        if name not in names:
+            raise BadTuneInput(f"no study {name!r} in {storage_url} (studies there: {', '.join(names) or 'none'})")
     elif not os.path.exists(journal_path(storage_url)):
         raise BadTuneInput(f"no journal file at {journal_path(storage_url)}")
     storage = open_storage(storage_url)
@@ -341,14 +367,20 @@ def optimize(plan: Plan, study, store, executor, echo=lambda _: None, on_event=N
     running = {t.number for t in study.get_trials(deepcopy=False) if t.state.name == "RUNNING"}
     fail_dead_owners(study, plan.retries)
     fail_stale(study)
+    release_failed_trials(study, store, running, plan.study)
     before = {t.number: t.state.name for t in study.get_trials(deepcopy=False)}
     remaining = plan.trials - sum(1 for state in before.values() if state in FINISHED)
     if remaining > 0:
-        study.optimize(Objective(plan, store, executor, echo, on_event), n_trials=remaining,
-                       catch=(TrialFailed,), gc_after_trial=True,
-                       callbacks=[optuna.study.MaxTrialsCallback(plan.trials, states=(
-                           optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)),
-                           lambda _study, t: echo(_finished_text(t))])
+        level = optuna.logging.get_verbosity()
+        optuna.logging.set_verbosity(optuna.logging.ERROR)  # its per-trial warnings (with tracebacks): ours say it
+        try:
+            study.optimize(Objective(plan, store, executor, echo, on_event), n_trials=remaining,
+                           catch=(TrialFailed,), gc_after_trial=True,
+                           callbacks=[optuna.study.MaxTrialsCallback(plan.trials, states=(
+                               optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)),
+                               lambda _study, t: echo(_finished_text(t))])
+        finally:
+            optuna.logging.set_verbosity(level)
     fail_stale(study)
     me = this_owner()
     made: dict[str, int] = {}
