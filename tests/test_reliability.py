@@ -475,3 +475,27 @@ def test_a_default_grid_is_not_refused(tmp_path):
         from bench.run.resources import check_resources
 
         check_resources(specs, 2, tmp_path)  # raises if refused (and the disk here holds ≥ the checkpoints)
+
+
+def test_the_up_front_check_leaves_out_runs_the_database_has_finished(tmp_path, monkeypatch):
+    """A finished run's checkpoint is on disk already and it will not run again: a re-run of a finished grid on a
+    nearly full disk is not refused."""
+    import shutil
+
+    from bench.cli.run import unfinished
+
+    out = tmp_path / "res"
+    store = Store(db_url(out))
+    cfg = apply_overrides(registry.parse("ddpg").config(), ["total_steps=400", "eval_every=100", *OVERRIDES])
+    specs = make_grid([("ddpg", cfg)], ["Pendulum-v1"], [0, 1])
+    for s in specs:
+        store.upsert_run(s.run_id, algo=s.algo, env=s.env, seed=s.seed, config=s.config, total_steps=400)
+    store.mark_done(specs[0].run_id)
+    assert unfinished(specs, db_url(out)) == specs[1:]
+    assert unfinished(specs, f"sqlite:///{tmp_path}/none.db") == specs
+    real = shutil.disk_usage
+    monkeypatch.setattr("bench.run.resources.shutil.disk_usage", lambda p: real(p)._replace(free=2**20))
+    store.mark_done(specs[1].run_id)
+    argv = ["run", "--envs", "Pendulum-v1", "--algos", "ddpg", "--seeds", "2", "--steps", "400", "--eval-every", "100",
+            "--out", str(out), "--no-progress", "--no-leaderboard", "--set", *OVERRIDES]
+    assert cli.main(argv) == 0  # both finished: nothing to check, nothing to run

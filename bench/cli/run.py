@@ -100,12 +100,29 @@ def plan_run(args) -> tuple[list, str]:
         try:
             # on a Ray cluster (--ray-address) the runs' memory is the nodes', not this machine's: one run must fit
             workers = 1 if getattr(args, "ray_address", None) else args.workers
-            check_resources(grid, workers, args.checkpoint_dir or checkpoint_root(db, args.out), sqlite_file(db))
+            check_resources(unfinished(grid, db), workers, args.checkpoint_dir or checkpoint_root(db, args.out),
+                            sqlite_file(db))
         except (MemoryError, OSError) as exc:
             raise BadInput(str(exc)) from None
     for line in notes:  # only once every input is good: bad input is one line
         print(line, file=sys.stderr)
     return grid, db
+
+
+def unfinished(grid: list, db: str) -> list:
+    """The runs of ``grid`` the database ``db`` has not finished (read-only; all of them if it does not exist yet):
+    a finished run's checkpoint is on disk already, and it will not run again."""
+    from bench.run.engine import sqlite_file
+    from bench.run.grid import same_runs_by_config
+    from bench.run.storage import Store
+
+    path = sqlite_file(db)
+    if path is not None and not os.path.isfile(path):
+        return grid
+    with Store(db, read_only=True) as store:  # another program's database is refused here, untouched
+        rows = store.runs()
+    finished = {r["id"] for r in rows if r["status"] in ("done", "diverged")}
+    return [s for s in same_runs_by_config(grid, rows) if s.run_id not in finished]
 
 
 def check_executor_flags(args) -> None:

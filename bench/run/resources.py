@@ -34,8 +34,8 @@ ROW_BYTES = 200
 """Bytes one metric row takes in the database (SQLite, with its index; the campaign's: ≈ 175)."""
 METRICS_PER_EVAL = 100
 """Metric rows one evaluation writes, at most (≈ 80 with every instrument on)."""
-WAL_BYTES = 8 * 2**20
-"""The SQLite write-ahead log beside a database that is being written (it is reset at ≈ 4 MB)."""
+WAL_BYTES = 4 * 2**20
+"""The SQLite write-ahead log beside a database that is being written (reset at 1,000 pages: ≈ 4 MB)."""
 MAX_GRID_RUNS = 100_000
 """Runs one command may hold (algorithms × tasks × seeds): more cannot be registered, let alone run."""
 
