@@ -21,7 +21,7 @@ from algorithms.buffer import ReplayBuffer
 from algorithms.config import Config, apply_overrides
 from algorithms.ensemble import EnsembleMLP
 from algorithms.expansion import ModelBasedActorCritic, candidates, imagine, steve_combine
-from algorithms.model import EnsembleModel, RunningNorm, WorldModel
+from algorithms.model import EnsembleModel, RunningNorm, WorldModel, transitions
 from algorithms.registry import MODEL_BASED, parse
 from algorithms.trainer import Trainer
 
@@ -298,3 +298,32 @@ def test_runs_stored_before_the_expansion_fields_are_found_by_config():
     assert same_runs_by_config([spec], [row])[0].run_id == row["id"]
     (other,) = make_grid([("mve", apply_overrides(parse("mve").config(), ["total_steps=5000"]))], ["Pendulum-v1"], [0])
     assert same_runs_by_config([other], [{**row, "algo": "mve"}])[0].run_id == other.run_id
+
+
+@pytest.mark.parametrize("rule,factor", [("last", 2.997541), ("mean", 2.06841025)])
+def test_mve_target_rules_with_a_zero_critic_hand_computed(rule, factor):
+    """Perfect model (s' = 0.9 s, r = s), Q' = 0, γ = 0.9, H = 3: T^h = s Σ_{k≤h} 0.81^k = s·(1, 1.81, 2.4661,
+    2.997541); 'last' is T^3, 'mean' the mean 2.06841025 s (with an exact critic every T^h is the same value,
+    so a wrong h cannot show)."""
+    learner = exact_learner("mve", 2, 1)
+    learner.cfg = dataclasses.replace(learner.cfg, mve_target=rule)
+    with torch.no_grad():
+        learner.critics.targets.w1.zero_()
+    batch, s = toy_batch()
+    learner._rollout = learner.imagine(torch.from_numpy(batch.next_obs[:, 0]))
+    means, target = learner.compute_targets(batch)
+    s_ = torch.from_numpy(s).float()
+    torch.testing.assert_close(means, s_[:, None] * torch.tensor([1.0, 1.81, 2.4661, 2.997541]))
+    torch.testing.assert_close(target, factor * s_)
+
+
+def test_model_training_pairs_carry_the_termination_label():
+    """transitions(): s, r, s' and terminated = 1 only where the env terminated (a truncation is 0, DESIGN §1)."""
+    buf = ReplayBuffer(5, 1, 1)
+    buf.add([0.0], [0.5], 1.0, [1.0], False, False)
+    buf.add([1.0], [0.5], 2.0, [2.0], False, True)
+    buf.add([10.0], [0.5], 3.0, [11.0], True, False)
+    obs, act, nxt, rew, term = transitions(buf, np.array([[2, 0, 1]]))
+    assert obs.shape == (1, 3, 1) and act.shape == (1, 3, 1) and term.shape == (1, 3)
+    assert obs[0, :, 0].tolist() == [10.0, 0.0, 1.0] and nxt[0, :, 0].tolist() == [11.0, 1.0, 2.0]
+    assert rew[0].tolist() == [3.0, 1.0, 2.0] and term[0].tolist() == [1.0, 0.0, 0.0]

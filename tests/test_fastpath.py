@@ -377,3 +377,25 @@ def test_fused_adam_matches_torch_adam_and_round_trips():
         resumed.step([g])
     assert torch.equal(resumed_p, p_fast)
     assert math.isfinite(float(p_fast.sum()))
+
+
+def test_exploration_is_clipped_to_the_action_bounds():
+    """clip(μ(s) + σ ε, −1, 1) by hand: μ = (0.9, −0.5) (zero weights, output bias atanh μ), σ = 0.5."""
+    cfg = apply_overrides(parse("ddpg").config(), {"hidden": "8,8", "act_noise": "0.5"})
+    learner = ActorCritic(cfg, OBS, ACT)
+    net = learner.policy.actor.net
+    with torch.no_grad():
+        for p in net.params():
+            p.zero_()
+        net.params()[-1].copy_(torch.atanh(torch.tensor([0.9, -0.5])))
+
+    class FixedNoise:
+        def __init__(self, *draws):
+            self.draws = list(draws)
+
+        def standard_normal(self, shape):
+            return np.array(self.draws.pop(0), dtype=np.float64).reshape(shape)
+
+    rng, obs = FixedNoise([1.0, -2.0], [-1.0, 0.4]), np.ones(OBS, dtype=np.float32)
+    assert learner.explore(obs, rng).tolist() == [1.0, -1.0]  # 1.4 and −1.5, clipped
+    np.testing.assert_allclose(learner.explore(obs, rng), [0.4, -0.3], rtol=1e-6, atol=1e-6)

@@ -14,7 +14,7 @@ import torch
 from algorithms.backups import BackupRule, kstep_backups
 from algorithms.buffer import ReplayBuffer
 from algorithms.config import apply_overrides
-from algorithms.learner import ActorCritic
+from algorithms.learner import ActorCritic, UpdateStats
 from algorithms.registry import MODEL_BASED, REFERENCE_PROTOCOLS, listing, parse
 from algorithms.trainer import ActionScaler, Trainer
 
@@ -437,3 +437,45 @@ def test_smoke_pendulum(algo_id):
         assert math.isfinite(row[f"diag_backup_{k}"]), k
     for k in BackupRule(cfg.n, cfg.mixture).ks:
         assert math.isfinite(row[f"backup_{k}"])
+
+
+def test_trainer_stores_truncation_and_termination_as_the_env_reports_them():
+    """Pendulum-v1 cut at 5 steps: of 12 transitions, 4 and 9 are truncated and none terminated (DESIGN §1)."""
+    cfg = apply_overrides(parse("ddpg").config(), SMOKE + ["max_episode_steps=5"])
+    trainer = Trainer(cfg, "Pendulum-v1")
+    try:
+        for _ in range(12):
+            trainer.env_step()
+    finally:
+        trainer.close()
+    buf = trainer.buffer
+    assert len(buf) == 12 and buf.pos == 12  # no wrap: row i holds transition i
+    assert buf.truncated[:12].tolist() == [i in (4, 9) for i in range(12)]
+    assert not buf.terminated[:12].any()
+
+
+def test_update_block_hands_each_update_its_own_rows_of_one_draw():
+    """update_block(3) draws 3·B windows in one sample call; update i gets rows i·B..(i+1)·B of that draw."""
+    cfg = apply_overrides(parse("ddpg").config(), SMOKE + ["diag_every=0"])
+    trainer = Trainer(cfg, "Pendulum-v1")
+    try:
+        for _ in range(40):
+            trainer.env_step()
+    finally:
+        trainer.close()
+    seen = []
+
+    class Recorder:
+        updates = 0
+
+        def update(self, batch):
+            seen.append(batch.indices.copy())
+            return UpdateStats(critic_loss=0.0, q_mean=0.0, target_mean=0.0)
+
+    trainer.learner = Recorder()
+    draw = np.random.default_rng()
+    draw.bit_generator.state = trainer.buffer.rng.bit_generator.state
+    expected = draw.integers(0, 40, size=3 * cfg.batch_size)
+    trainer.update_block(3)
+    assert [len(i) for i in seen] == [cfg.batch_size] * 3
+    np.testing.assert_array_equal(np.concatenate(seen), expected)
