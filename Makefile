@@ -49,74 +49,126 @@ TEST_WORKERS ?= 2
 test: $(TEST_STAMP)
 	@$(VENV)/bin/python -m pytest tests -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
-# The committed campaign (results/campaign/, DESIGN §5): only these targets add runs there. The budget is the
-# variables below: the same steps and settings for every algorithm, CAMPAIGN_SEEDS >= 5, all four tasks of each
-# suite. It runs in parts, one per algorithm group × suite, in CAMPAIGN_GROUPS order (the paper's core comparison
-# first, REDQ last: at 20 updates per step it costs ~20x DDPG's time and ~60x its FLOPs per env step, as measured). Every part resumes (the run DB keeps
-# each finished run; re-running skips them), a failed run does not stop the others, and CAMPAIGN_COMMIT=1
-# regenerates the tables/figures/findings and commits results/ after each part.
-# `make campaign-estimate` prints the CPU-hours and wall time of every part (bench run --estimate) first.
-CAMPAIGN_OUT      ?= results/campaign
-CAMPAIGN_STEPS    ?= 5000
-CAMPAIGN_SEEDS    ?= 5
-CAMPAIGN_EVAL     ?= 1000
-CAMPAIGN_WORKERS  ?= 2
-CAMPAIGN_SET      ?= start_steps=1000 eval_episodes=3
-CAMPAIGN_COMMIT   ?= 0
-CAMPAIGN_SUITES   ?= pybullet mujoco
-# group:algorithms, in the order they run (together: the `all` set of `bench list`)
-CAMPAIGN_GROUPS   ?= core:ddpg,mmddpg-8-avg,td3,sac multistep:mddpg-3,mddpg-5,mmddpg-8-min,mmddpg-8-avg1 \
-                     model:mve,steve tqc:tqc redq:redq
+# The committed campaign (DESIGN §5; docs/how-to/reproduce-the-campaign.md): only these targets add runs to
+# CAMPAIGN_OUT. 100,000 env steps per run, otherwise the paper's protocol (the presets' Spinning Up defaults):
+# 10,000 random start steps, updates in blocks every 50 steps from step 1,000, 300-300 networks, batch 100,
+# evaluations every 5,000 steps over 10 episodes with the overestimation instruments on; the four PyBullet tasks.
+# Parts, in CAMPAIGN_PARTS order (each CAMPAIGN_ALGOS_<part> × the suite × CAMPAIGN_SEEDS_<part> seeds):
+#   a  ddpg, mmddpg-8-avg, td3    10 seeds   the paper's core comparison
+#   b  mddpg-5, sac                5 seeds   CAMPAIGN_SEEDS_b=10 extends it
+#   c  mmddpg-8-min, steve, tqc    5 seeds   optional (CAMPAIGN_PARTS="a b c"), each learner at its own default
+#                                            protocol; it starts only when parts a and b have nothing left to run
+# A part runs in blocks of CAMPAIGN_BLOCK seeds (seeds 0-4 of every algorithm × task, then 5-9), one bench run a
+# block, its estimate printed first; every block resumes (finished runs are skipped) and a failed run does not stop
+# the others. While a block runs, its finished runs are packed every CAMPAIGN_COMMIT_EVERY seconds and at its end
+# into append-only shards (bench db pack: CAMPAIGN_OUT/shards/, a file is never rewritten) and, with
+# CAMPAIGN_COMMIT=1, committed: a machine that goes away loses that interval and the runs in flight, no more.
+# `make campaign-estimate` prints every part's CPU-hours (bench run --estimate: calibrated from finished runs of the
+# same algorithm × task at any budget, this campaign's and CAMPAIGN_CALIBRATION's, the 5,000-step campaign).
+# Tables and figures: `make campaign-report`, rarely (its figures are ~11 MB of history each time they change).
+CAMPAIGN_OUT          ?= results/campaign-100k
+CAMPAIGN_SUITE        ?= pybullet
+CAMPAIGN_STEPS        ?= 100000
+CAMPAIGN_EVAL         ?= 5000
+CAMPAIGN_EPISODES     ?= 10
+CAMPAIGN_START        ?= 10000
+CAMPAIGN_WORKERS      ?= 2
+CAMPAIGN_BLOCK        ?= 5
+CAMPAIGN_COMMIT       ?= 0
+CAMPAIGN_COMMIT_EVERY ?= 900
+CAMPAIGN_PARTS        ?= a b
+CAMPAIGN_PROTOCOL     ?= start_steps=$(CAMPAIGN_START) update_after=1000 update_every=50 hidden=300,300 batch_size=100 \
+                         eval_episodes=$(CAMPAIGN_EPISODES) instrument_every=1
+CAMPAIGN_ALGOS_a      ?= ddpg,mmddpg-8-avg,td3
+CAMPAIGN_SEEDS_a      ?= 10
+CAMPAIGN_SET_a        ?= $(CAMPAIGN_PROTOCOL)
+CAMPAIGN_ALGOS_b      ?= mddpg-5,sac
+CAMPAIGN_SEEDS_b      ?= 5
+CAMPAIGN_SET_b        ?= $(CAMPAIGN_PROTOCOL)
+CAMPAIGN_ALGOS_c      ?= mmddpg-8-min,steve,tqc
+CAMPAIGN_SEEDS_c      ?= 5
+CAMPAIGN_SET_c        ?= eval_episodes=$(CAMPAIGN_EPISODES) instrument_every=1
+CAMPAIGN_AFTER_c      ?= a b
+# finished runs to calibrate the estimates from besides the campaign's own (the 5,000-step campaign's working
+# copy, unpacked from its overbench.db.xz by campaign-db); empty: none
+CAMPAIGN_CALIBRATION  ?= results/campaign/overbench.db
+BENCH                 := $(VENV)/bin/bench
+# git ignores the working copy overbench.db (what bench run resumes and the reports read); the shards are committed
+CAMPAIGN_DB            = $(CAMPAIGN_OUT)/overbench.db
+CAMPAIGN_SHARDS        = $(CAMPAIGN_OUT)/shards
+CAMPAIGN_PATHS         = $(CAMPAIGN_SHARDS) $(CAMPAIGN_OUT)/CAMPAIGN
 comma := ,
 empty :=
 space := $(empty) $(empty)
-# every algorithm of the groups (what the README's plan counts)
-CAMPAIGN_ALGOS    ?= $(subst $(space),$(comma),$(foreach p,$(CAMPAIGN_GROUPS),$(word 2,$(subst :, ,$(p)))))
-CAMPAIGN_GRID      = --seeds $(CAMPAIGN_SEEDS) --steps $(CAMPAIGN_STEPS) --eval-every $(CAMPAIGN_EVAL) \
-                     --workers $(CAMPAIGN_WORKERS) --out $(CAMPAIGN_OUT) --campaign --set $(CAMPAIGN_SET)
-BENCH             := $(VENV)/bin/bench
-CAMPAIGN_PATHS     = $(CAMPAIGN_OUT) results/README.md
-# The run DB is committed packed (overbench.db.xz, ~9x smaller; bench db pack/unpack); git ignores overbench.db,
-# the working copy every target below reads and resumes. campaign-db brings it up to the packed copy (a fresh
-# clone; a pull of new parts): `bench db unpack` replaces it only when that loses no run, else leaves it or stops.
-CAMPAIGN_DB        = $(CAMPAIGN_OUT)/overbench.db
+# $(call campaign_grid,PART): the bench run flags of a part, seeds aside
+campaign_grid = --suite $(CAMPAIGN_SUITE) --algos $(CAMPAIGN_ALGOS_$(1)) --steps $(CAMPAIGN_STEPS) \
+	--eval-every $(CAMPAIGN_EVAL) --workers $(CAMPAIGN_WORKERS) --out $(CAMPAIGN_OUT) --campaign \
+	$(if $(strip $(CAMPAIGN_SET_$(1))),--set $(CAMPAIGN_SET_$(1)))
+CAMPAIGN_CALIBRATE = $(if $(strip $(CAMPAIGN_CALIBRATION)),$$(test -f $(CAMPAIGN_CALIBRATION) && \
+	echo --calibration-db sqlite:///$(CAMPAIGN_CALIBRATION)))
 
-.PHONY: campaign-db campaign-estimate campaign-pybullet campaign-mujoco campaign-report campaign-paper campaign-paper-estimate
+.PHONY: campaign-db campaign-estimate campaign-pack campaign-report campaign-paper campaign-paper-estimate \
+        $(addprefix campaign-part-,a b c)
 campaign-db: $(STAMP)
-	@test ! -f $(CAMPAIGN_DB).xz || $(BENCH) db unpack --db sqlite:///$(CAMPAIGN_DB)
+	@mkdir -p $(CAMPAIGN_OUT) && { test -f $(CAMPAIGN_OUT)/CAMPAIGN || printf '%s\n' \
+		"This folder is overbench's committed campaign: only make campaign adds runs here (bench run --campaign);" \
+		"its database is committed as append-only shards in shards/ (bench db pack); bench db unpack merges them" \
+		"into overbench.db. docs/how-to/reproduce-the-campaign.md says how." > $(CAMPAIGN_OUT)/CAMPAIGN; }
+	@test ! -d $(CAMPAIGN_SHARDS) || $(BENCH) db unpack --db sqlite:///$(CAMPAIGN_DB)
+	@$(if $(strip $(CAMPAIGN_CALIBRATION)),test -f $(CAMPAIGN_CALIBRATION) || test ! -f $(CAMPAIGN_CALIBRATION).xz || \
+		$(BENCH) db unpack --db sqlite:///$(CAMPAIGN_CALIBRATION),true)
+
+# $(call campaign_save,WHAT): pack the finished runs no shard holds yet; with CAMPAIGN_COMMIT=1 commit the new shards
+campaign_save = $(BENCH) db pack --db sqlite:///$(CAMPAIGN_DB) && if [ "$(CAMPAIGN_COMMIT)" = 1 ]; then \
+	git add $(CAMPAIGN_PATHS) && { git diff --cached --quiet -- $(CAMPAIGN_PATHS) || git commit -q -m "campaign: $(1), \
+	$$(git diff --cached --name-only --diff-filter=A -- $(CAMPAIGN_SHARDS) | wc -l | tr -d ' ') new shard(s) of finished \
+	runs ($(CAMPAIGN_STEPS) steps, $$(date -u '+%Y-%m-%d %H:%M') UTC)" -- $(CAMPAIGN_PATHS); }; fi
+
+# $(call campaign_part,PART): the part's estimate, then its seed blocks; each block's bench run beside a saver that
+# packs (and commits) every CAMPAIGN_COMMIT_EVERY s, then once more at its end. The shell's status is 1 if a run
+# failed (the others finished); bad input (2) or an interrupted bench (any other status) stops everything.
+define campaign_part
+echo "== campaign part $(1): $(CAMPAIGN_ALGOS_$(1)) on $(CAMPAIGN_SUITE), $(CAMPAIGN_SEEDS_$(1)) seeds"; \
+go=1; $(foreach q,$(CAMPAIGN_AFTER_$(1)),$(BENCH) run $(call campaign_grid,$(q)) --seeds $(CAMPAIGN_SEEDS_$(q)) \
+	--estimate | grep -q "estimate: nothing to run" || { echo "campaign: part $(1) waits for part $(q): it has runs left \
+	(make campaign-estimate)"; go=0; };) \
+if [ $$go = 1 ]; then \
+$(BENCH) run $(call campaign_grid,$(1)) --seeds $(CAMPAIGN_SEEDS_$(1)) --estimate $(CAMPAIGN_CALIBRATE) || exit $$?; \
+hi=0; while [ $$hi -lt $(CAMPAIGN_SEEDS_$(1)) ]; do hi=$$((hi + $(CAMPAIGN_BLOCK))); \
+	[ $$hi -le $(CAMPAIGN_SEEDS_$(1)) ] || hi=$(CAMPAIGN_SEEDS_$(1)); \
+	echo "== campaign part $(1), seeds 0-$$((hi - 1))"; stop=$$(mktemp -d); \
+	( t=0; while [ ! -e $$stop/done ]; do sleep 5; t=$$((t + 5)); if [ $$t -ge $(CAMPAIGN_COMMIT_EVERY) ]; then \
+		t=0; $(call campaign_save,part $(1) seeds 0-$$((hi - 1)) so far); fi; done ) & saver=$$!; \
+	$(BENCH) run $(call campaign_grid,$(1)) --seeds $$hi --no-leaderboard --no-progress $(CAMPAIGN_CALIBRATE); \
+	rc=$$?; touch $$stop/done; wait $$saver; rm -rf $$stop; \
+	$(call campaign_save,part $(1) seeds 0-$$((hi - 1))) || status=1; \
+	case $$rc in 0) ;; 1) status=1 ;; *) exit $$rc ;; esac; \
+done; else status=1; fi;
+endef
 
 campaign: campaign-db
-	@$(call campaign_parts,$(CAMPAIGN_SUITES),$(CAMPAIGN_REPORT) || status=1;)
+	@status=0; $(foreach p,$(CAMPAIGN_PARTS),$(call campaign_part,$(p))) exit $$status
+
+$(addprefix campaign-part-,a b c): campaign-part-%: campaign-db
+	@status=0; $(call campaign_part,$*) exit $$status
 
 campaign-estimate: campaign-db
-	@for part in $(CAMPAIGN_GROUPS); do group=$${part%%:*}; algos=$${part\#*:}; for suite in $(CAMPAIGN_SUITES); do \
-		echo "== campaign part: $$group on $$suite ($$algos)"; \
-		$(BENCH) run --suite $$suite --algos $$algos $(CAMPAIGN_GRID) --estimate || exit $$?; done; done
+	@$(foreach p,a b c,echo "== campaign part $(p): $(CAMPAIGN_ALGOS_$(p)) on $(CAMPAIGN_SUITE), $(CAMPAIGN_SEEDS_$(p)) seeds"; \
+		$(BENCH) run $(call campaign_grid,$(p)) --seeds $(CAMPAIGN_SEEDS_$(p)) --estimate $(CAMPAIGN_CALIBRATE) || exit $$?;)
 
-campaign-pybullet campaign-mujoco: campaign-%: campaign-db
-	@$(call campaign_parts,$*,)
+# pack (and with CAMPAIGN_COMMIT=1 commit) what has finished, e.g. before a machine goes away mid-block
+campaign-pack: $(STAMP)
+	@$(call campaign_save,runs finished so far)
 
-# $(call campaign_parts,SUITES,LAST): every group on every suite (group-major), each part committed when
-# CAMPAIGN_COMMIT=1, then the commands LAST. A part whose bench run exits 1 (a run failed or diverged; the
-# others finished) does not stop the next; bad input (2) or an interrupted bench (any other status) stops
-# everything with that status. The exit status is 1 if any part or report failed.
-campaign_parts = status=0; for part in $(CAMPAIGN_GROUPS); do group=$${part%%:*}; algos=$${part\#*:}; \
-	for suite in $(1); do echo "== campaign part: $$group on $$suite ($$algos)"; \
-		$(BENCH) run --suite $$suite --algos $$algos $(CAMPAIGN_GRID) --no-leaderboard --no-progress; \
-		rc=$$?; case $$rc in 0) ;; 1) status=1 ;; *) exit $$rc ;; esac; \
-		if [ "$(CAMPAIGN_COMMIT)" = 1 ]; then \
-			if $(CAMPAIGN_REPORT); then git add $(CAMPAIGN_PATHS) && { git diff --cached --quiet -- $(CAMPAIGN_PATHS) || \
-				git commit -q -m "campaign: $$group on $$suite ($(CAMPAIGN_STEPS) steps, $(CAMPAIGN_SEEDS) seeds)" \
-				-- $(CAMPAIGN_PATHS); } || status=1; \
-			else echo "campaign: the report after $$group on $$suite failed (see above)"; status=1; fi; fi; \
-	done; done; $(2) exit $$status
-
-# Tables, figures and findings from the database alone (no run), and the packed DB: regenerate them after any part.
-# (No $(MAKE) in a recipe line above: `make -n` runs such lines, and that one commits.)
+# Tables, figures and findings from the database alone (no run). (No $(MAKE) in a recipe line above: `make -n` runs
+# such lines, and these commit.)
+# the plan the report counts runs against: every algorithm of CAMPAIGN_PARTS at its part's seeds (ddpg=10,...)
+CAMPAIGN_REPORT_ALGOS = $(subst $(space),$(comma),$(foreach p,$(CAMPAIGN_PARTS),$(CAMPAIGN_ALGOS_$(p))))
+CAMPAIGN_REPORT_SEEDS = $(subst $(space),$(comma),$(foreach p,$(CAMPAIGN_PARTS),$(foreach a,$(subst \
+                        $(comma),$(space),$(CAMPAIGN_ALGOS_$(p))),$(a)=$(CAMPAIGN_SEEDS_$(p)))))
 CAMPAIGN_REPORT = $(BENCH) plot --out $(CAMPAIGN_OUT)/plots && $(BENCH) leaderboard --out $(CAMPAIGN_OUT) && \
-                  $(BENCH) findings --out $(CAMPAIGN_OUT) --readme results/README.md \
-                  --plan-suites $(subst $(space),$(comma),$(strip $(CAMPAIGN_SUITES))) --plan-algos $(CAMPAIGN_ALGOS) \
-                  --plan-seeds $(CAMPAIGN_SEEDS) && $(BENCH) db pack --db sqlite:///$(CAMPAIGN_DB)
+                  $(BENCH) findings --out $(CAMPAIGN_OUT) --readme results/README.md --plan-suites $(CAMPAIGN_SUITE) \
+                  --plan-algos $(CAMPAIGN_REPORT_ALGOS) --plan-seeds $(CAMPAIGN_REPORT_SEEDS)
 campaign-report: campaign-db
 	$(CAMPAIGN_REPORT)
 
@@ -124,12 +176,13 @@ campaign-report: campaign-db
 # Ray cluster: make campaign-paper RAY_ADDRESS=HEAD:6379 PAPER_DB=postgresql://… PAPER_CHECKPOINTS=/shared/…
 # PAPER_WORKERS is the cluster's CPU count (for the wall-time estimate printed before the grid starts).
 PAPER_OUT         ?= results/campaign-paper
+PAPER_ALGOS       ?= all
 PAPER_STEPS       ?= 1000000
 PAPER_SEEDS       ?= 10
 PAPER_WORKERS     ?= 64
 PAPER_DB          ?= sqlite:///$(PAPER_OUT)/overbench.db
 PAPER_CHECKPOINTS ?= $(PAPER_OUT)
-PAPER_GRID         = --algos $(CAMPAIGN_ALGOS) --seeds $(PAPER_SEEDS) --steps $(PAPER_STEPS) --workers $(PAPER_WORKERS) \
+PAPER_GRID         = --algos $(PAPER_ALGOS) --seeds $(PAPER_SEEDS) --steps $(PAPER_STEPS) --workers $(PAPER_WORKERS) \
                      --db $(PAPER_DB) --out $(PAPER_OUT)
 
 campaign-paper-estimate: $(STAMP)

@@ -22,8 +22,9 @@ def require_db(db: str) -> None:
     path = sqlite_file(db)
     if path is not None and (not path or not os.path.exists(path)):
         from bench.run.archive import packed_path
+        from bench.run.shards import shards_dir
 
-        if path and packed_path(path).is_file():
+        if path and (packed_path(path).is_file() or shards_dir(path).is_dir()):
             raise BadInput(f"no database at {db}, but its packed copy is beside it: "
                            f"`bench db unpack --db {db}` first")
         raise BadInput(f"no database at {db} (run `bench run` first or pass --db)")

@@ -70,6 +70,9 @@ def build_parser() -> Parser:
     run.add_argument("--calibrate", action="store_true",
                      help="with --estimate: first time a short run of each algorithm × task of the grid and store "
                           "the speeds in bench/run/speeds.json")
+    run.add_argument("--calibration-db", nargs="+", default=[], metavar="URL",
+                     help="more run databases whose finished runs (any budget) the estimate calibrates from, besides "
+                          "--db's")
 
     lb = sub.add_parser("leaderboard", help="leaderboard tables from the database")
     lb.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")

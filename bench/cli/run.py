@@ -162,6 +162,7 @@ def cmd_run(args, console: Console) -> int:
         raise BadInput("--calibrate needs --estimate (it times the grid's algorithms, then prints the estimate)")
     if args.estimate:
         return estimate_run(args, console)
+    calibration = calibration_stores(args)  # bad input before anything is written
     if args.resume and not (args.suite or args.envs or args.algos):
         given = [flag for flag, value in (("--steps", args.steps), ("--eval-every", args.eval_every),
                                           ("--set", args.set), ("--seeds", args.seeds)) if value]
@@ -198,7 +199,7 @@ def cmd_run(args, console: Console) -> int:
     from bench.run.estimate import estimate
 
     try:
-        console.print(estimate(todo, args.workers, store).line(), soft_wrap=True)
+        console.print(estimate(todo, args.workers, store, calibration=calibration).line(), soft_wrap=True)
     except Exception as exc:  # noqa: BLE001 - an estimate that cannot be made never stops the grid
         console.print(f"estimate: not available ({type(exc).__name__}: {exc})", soft_wrap=True)
     results = {}
@@ -252,11 +253,21 @@ def estimate_run(args, console: Console) -> int:
         estimate.calibrate(list(pairs.values()), log=console.print)
         console.print(f"written: {estimate.SPEEDS_FILE}")
     console.print(f"{len(grid)} run(s) in the grid, {len(grid) - len(todo)} already finished", soft_wrap=True)
-    cost = estimate.estimate(todo, args.workers, store)
+    cost = estimate.estimate(todo, args.workers, store, calibration=calibration_stores(args))
     console.print(cost.line(), soft_wrap=True)
     for line in cost.by_algo_lines():
         console.print(line, soft_wrap=True)
     return 0
+
+
+def calibration_stores(args) -> list:
+    """The ``--calibration-db`` databases, read-only (bad input if one does not exist: checked before any write)."""
+    from bench.run.storage import Store
+
+    urls = getattr(args, "calibration_db", None) or []
+    for url in urls:
+        require_db(url)
+    return [Store(url, read_only=True) for url in urls]
 
 
 def cmd_db(args, console: Console) -> int:
@@ -269,10 +280,9 @@ def cmd_db(args, console: Console) -> int:
         raise BadInput(f"bench db {args.action} works on a SQLite file, not {db}")
     try:
         if args.action == "pack":
-            written = archive.pack(path, force=args.force)
-            console.print(f"written: {written} ({written.stat().st_size / 1e6:.2f} MB)")
+            console.print(archive.pack_db(path, force=args.force), soft_wrap=True)
         else:
-            console.print(archive.unpack(path, force=args.force)[1])
+            console.print(archive.unpack_db(path, force=args.force), soft_wrap=True)
     except archive.ArchiveError as e:
         raise BadInput(str(e)) from None
     except OSError as e:

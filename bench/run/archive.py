@@ -1,6 +1,11 @@
-"""A SQLite run database packed into one xz file, and back (``bench db pack`` / ``bench db unpack``).
+"""A SQLite run database packed for git, and back (``bench db pack`` / ``bench db unpack``): two layouts.
 
-The committed campaign keeps its database as ``overbench.db.xz`` (DESIGN §5): a VACUUMed SQLite file
+**Shards** (:mod:`bench.run.shards`, DESIGN §5): append-only, byte-deterministic files in ``<db folder>/shards/``,
+one per algorithm × task for the runs finished since the last pack; ``unpack`` merges them into the working
+database. :func:`pack_db` writes them unless the folder holds only the single file below.
+
+**One file** (this module's :func:`pack` / :func:`unpack`), the layout of the 5,000-step campaign: its database as
+``overbench.db.xz``: a VACUUMed SQLite file
 compresses ~9× (the 160-run core part: 7.6 MB → 0.83 MB), which keeps ``results/`` under its size
 guide and every commit of a new campaign part from adding a full copy of the database to git history.
 The working copy ``overbench.db`` beside it is what ``bench run`` resumes and the reports read; git
@@ -118,6 +123,53 @@ def _decompressed(src: Path, beside: Path) -> Path:
     return tmp
 
 
+def pack_db(db_file: str | os.PathLike, force: bool = False) -> str:
+    """``bench db pack``: new shards (:func:`bench.run.shards.pack`), or, in a folder that holds a single packed
+    file and no shards, that file rewritten (:func:`pack`). Returns what was done, one line."""
+    from bench.run import shards
+
+    db = Path(db_file)
+    folder = shards.shards_dir(db)
+    if packed_path(db).is_file() and not folder.is_dir():
+        out = pack(db, force=force)
+        return f"written: {out} ({out.stat().st_size / 1e6:.2f} MB)"
+    written, before = shards.pack(db, folder)
+    total = sum(p.stat().st_size for p in shards.shard_files(folder)) / 1e6
+    if not written:
+        return (f"{folder}: every finished run of {db} is packed already ({before} run(s), {total:.2f} MB): "
+                "nothing written")
+    names = ", ".join(p.name for p in written[:3]) + (f" and {len(written) - 3} more" if len(written) > 3 else "")
+    return f"written: {len(written)} shard(s) in {folder} ({names}); the shards hold {total:.2f} MB"
+
+
+def unpack_db(db_file: str | os.PathLike, force: bool = False) -> str:
+    """``bench db unpack``: the single packed file (:func:`unpack`) if there is one, then every shard merged
+    (:func:`bench.run.shards.merge`). Returns what was done, one line per layout."""
+    from bench.run import shards
+
+    db = Path(db_file)
+    folder = shards.shards_dir(db)
+    single, sharded = packed_path(db).is_file(), bool(folder.is_dir() and shards.shard_files(folder))
+    if not (single or sharded):
+        raise ArchiveError(f"no packed database beside {db} (neither {packed_path(db).name} nor shards in {folder})")
+    said = [unpack(db, force=force)[1]] if single else []
+    if sharded:
+        taken, kept, files = shards.merge(db, folder, force=force, check_claims=_refuse_live)
+        said.append(f"merged {taken} run(s) from {files} shard(s) in {folder} into {db}" + (
+            f" ({kept} already there)" if kept else "") if taken else
+            f"{db} has every run of the {files} shard(s) in {folder} ({kept}): left as it is")
+    return "; ".join(said)
+
+
+def _refuse_live(db: Path) -> None:
+    """The live-claim guard: an error if a live process holds a run of ``db`` (see :func:`unpack`)."""
+    if db.is_file() and (live := _live_claims(db)):
+        run_id, age = live[0]
+        raise ArchiveError(f"{db} is being written by a running grid ({len(live)} run(s) claimed, e.g. "
+                           f"{run_id}, heartbeat {age:.0f} s ago): stop it (or wait {LEASE_S:.0f} s after it "
+                           "stops) and unpack again; --force does not override this")
+
+
 def _some(ids: list[str]) -> str:
     return f"{len(ids)} run(s), e.g. {ids[0]}"
 
@@ -190,11 +242,7 @@ def unpack(db_file: str | os.PathLike, source: str | os.PathLike | None = None,
             if not new:
                 return dst, f"{dst} is up to date with {src.name}" + (
                     f" and ahead by {_some(lost)}" if lost else "") + ": left as it is"
-        if dst.is_file() and (live := _live_claims(dst)):  # checked last, just before the replace
-            run_id, age = live[0]
-            raise ArchiveError(f"{dst} is being written by a running grid ({len(live)} run(s) claimed, e.g. "
-                               f"{run_id}, heartbeat {age:.0f} s ago): stop it (or wait {LEASE_S:.0f} s after it "
-                               "stops) and unpack again; --force does not override this")
+        _refuse_live(dst)  # checked last, just before the replace
         for side in ("-wal", "-shm"):  # a stale log of the replaced database must not be replayed onto it
             Path(f"{dst}{side}").unlink(missing_ok=True)
         _publish(tmp, dst)

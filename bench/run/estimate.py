@@ -5,13 +5,17 @@ time on W workers is the longest-first schedule of those times on W slots (each 
 the measured single-run speed; a loaded machine is slower). A run's time is built from measured speeds,
 never guessed; each estimate line says what it rests on:
 
-1. **database** — finished runs of the *same* config (seed aside) on the same task in the run database:
-   their measured ``wall_s / env_steps`` (:mod:`bench.measure.compute` run stats: everything the run did,
-   evaluations, instruments and checkpoints included) times the steps still to run.
+1. **database** — finished runs of the same algorithm × task × cost config at *any* budget, in the run
+   database and the ``--calibration-db`` ones (:mod:`bench.run.cost_model`): their measured seconds per env
+   step, per policy action, per gradient update and per evaluation episode step (their run stats and
+   evaluation rows: everything the run did, instruments and checkpoints included), each times what this
+   run does of it — the budget, random start, first update, evaluation interval and episodes are the
+   model's, so a 5,000-step run prices a 100,000-step one; every other config field must agree
+   (:func:`bench.run.cost_model.cost_key`).
 2. **database, other tasks** — no finished run of the config on this task, but some on other tasks: each
-   such task's ``wall_s / env_steps`` plus the difference between the two tasks measured in the same
-   database (the median, over the other configs of the same protocol — steps, random start, evaluations —
-   finished on both, of their per-step time here minus there: an env step costs the same whatever the
+   such task's per-step time (the phase model's, at this run's config) plus the difference between the two
+   tasks measured in the same database (the median, over the other configs finished on both, of their
+   per-step time here minus there, also at this run's config: an env step costs the same whatever the
    learner, and an update roughly the same whatever the task); the median over those tasks. Only roughly:
    observation sizes differ (Ant-v5 105 inputs, AntBulletEnv-v0 28), so a shift measured on cheap learners
    under-shifts a heavy one, and machine load during either task's runs is in it; predicting each campaign
@@ -62,8 +66,17 @@ NOT_SPEED_FIELDS = ("seed", "algo", "total_steps", "start_steps", "update_after"
 
 
 def speed_key(algo: str, env: str, config: dict) -> str:
-    """``algo|env|digest`` with the digest over the config fields that set a step's cost."""
-    speed = {k: v for k, v in sorted(config.items()) if k not in NOT_SPEED_FIELDS}
+    """``algo|env|digest`` with the digest over the config fields that set a step's cost and differ from their
+    defaults (so a field added to the config later, at its default, leaves every key as it was)."""
+    from algorithms.config import Config, ConfigError
+
+    try:
+        config = Config.from_dict(config).to_dict()
+    except (ConfigError, TypeError, ValueError):
+        pass
+    defaults = json.loads(json.dumps(Config().to_dict(), default=str))
+    speed = {k: v for k, v in sorted(config.items()) if k not in NOT_SPEED_FIELDS
+             and json.loads(json.dumps(v, default=str)) != defaults.get(k, object())}
     digest = hashlib.sha1(json.dumps(speed, sort_keys=True, default=str).encode()).hexdigest()[:8]
     return f"{algo}|{env}|{digest}"
 
@@ -153,7 +166,8 @@ class Estimate:
                     f"speed for {', '.join(self.missing)} (`bench run … --estimate --calibrate` measures them)")
         text = (f"estimate: {self.runs} run(s) to run, {self.steps:,} env steps: "
                 f"≈ {_num(self.cpu_s / 3600)} CPU-hours, ≈ {_hours(self.wall_s)} wall on {self.workers} worker(s)")
-        words = {"database": "from finished runs of the same config in the database",
+        words = {"database": "from finished runs of the same config in the database (any budget, priced phase "
+                             "by phase)",
                  "database, other tasks": "from the same config's finished runs on other tasks in the database, "
                                           "shifted by the tasks' measured difference",
                  "speeds file": "from bench/run/speeds.json", "scaled": f"scaled from {REFERENCE_ENV} in it"}
@@ -206,22 +220,27 @@ def run_seconds(config: dict, random_s: float, train_s: float, time_limit: int, 
     return random_steps * random_s + train_steps * train_s + evals * random_s
 
 
-def _db_speeds(store) -> dict[str, dict[str, list[float]]]:
-    """config key (algorithm and config, seed and task aside) -> task -> the measured wall seconds per env step
-    of its finished runs there."""
-    frame = store.run_stats_frame()
-    if frame.empty or not {"wall_s", "env_steps"} <= set(frame.columns):
-        return {}
-    runs = {r["id"]: r for r in store.runs(status="done")}
+def _time_limit(env: str, config: dict, time_limits: dict | None) -> int:
+    """The episode time limit of ``env`` for ``config`` (``time_limits``, the config, the registry, else 1000)."""
+    import suites
+
+    limit = (time_limits or {}).get(env) or config.get("max_episode_steps")
+    if not limit:
+        try:
+            limit = suites.env_info(env)["max_episode_steps"]
+        except (KeyError, ValueError):  # an env the registry does not know
+            limit = None
+    return int(limit or 1000)  # no registered limit: a common one
+
+
+def _db_per_step(rates: dict, config: dict, from_step: int,
+                 time_limits: dict | None) -> dict[str, dict[str, list[float]]]:
+    """cost key -> task -> the seconds per env step a run of ``config`` would take there at the rates measured
+    for that key and task (:func:`bench.run.cost_model.fit`): what :func:`_other_tasks` shifts between tasks."""
+    steps = max(1, int(config["total_steps"]) - from_step)
     out: dict[str, dict[str, list[float]]] = {}
-    for r in frame.itertuples():
-        run = runs.get(r.run_id)
-        if run is None or not (np.isfinite(r.wall_s) and np.isfinite(r.env_steps) and r.wall_s > 0
-                               and r.env_steps > 0):  # a run without its stats reads NaN in the frame
-            continue
-        config = {k: v for k, v in run["config"].items() if k != "seed"}
-        out.setdefault(_same_config_key(run["algo"], config), {}).setdefault(run["env"], []).append(
-            r.wall_s / r.env_steps)
+    for (key, env), r in rates.items():
+        out.setdefault(key, {})[env] = [r.seconds(config, _time_limit(env, config, time_limits), from_step) / steps]
     return out
 
 
@@ -247,34 +266,25 @@ that agree on them (evaluation episodes cost env steps of their own)."""
 
 @functools.cache
 def _protocol(key: str) -> tuple:
-    """The :data:`PROTOCOL_FIELDS` of a :func:`_same_config_key` key (parsed once per key)."""
+    """The :data:`PROTOCOL_FIELDS` of a :func:`bench.run.cost_model.cost_key` key (parsed once per key; the
+    fields the phase model prices are not in it and read None)."""
     config = json.loads(key.split("|", 1)[1])
     return tuple(config.get(f) for f in PROTOCOL_FIELDS)
 
 
-def _same_config_key(algo: str, config: dict) -> str:
-    """Runs of one config, seed and task aside (fields added since a run was stored compare at their defaults)."""
-    from algorithms.config import Config, ConfigError
-
-    try:
-        config = Config.from_dict(config).to_dict()
-    except (ConfigError, TypeError, ValueError):
-        pass
-    return algo + "|" + json.dumps({k: v for k, v in config.items() if k not in ("seed", "algo")},
-                                   sort_keys=True, default=str)
-
-
-def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_limits: dict | None = None) -> Estimate:
+def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_limits: dict | None = None,
+             calibration=()) -> Estimate:
     """The :class:`Estimate` of running ``todo`` (RunSpecs, each from its stored step) on ``workers`` slots.
 
-    ``time_limits`` maps env -> episode time limit (default: from the suite registry); ``speeds`` is the
-    speeds file's content (default: :data:`SPEEDS_FILE`).
+    ``store`` is the grid's database (where each run starts, and finished runs to calibrate from);
+    ``calibration`` more stores to calibrate from (module doc, 1); ``time_limits`` maps env -> episode time
+    limit (default: from the suite registry); ``speeds`` is the speeds file's content (default: :data:`SPEEDS_FILE`).
     """
-    import suites
+    from bench.run import cost_model
 
     speeds = load_speeds() if speeds is None else speeds
     entries = speeds.get("entries", {})
-    db = _db_speeds(store) if store is not None else {}
+    rates = cost_model.fit([store, *calibration])
     steps_done = {r["id"]: int(r.get("step") or 0) for r in store.runs()} if store is not None else {}
     random_on = {env: float(np.median([e["random_s"] for e in entries.values() if e["env"] == env]))
                  for env in {e["env"] for e in entries.values()}}  # env -> median over its entries
@@ -284,16 +294,14 @@ def estimate(todo, workers: int, store=None, speeds: dict | None = None, time_li
     for spec in todo:
         config, start = spec.config, steps_done.get(spec.run_id, 0)
         est.steps += int(config["total_steps"]) - start
-        key = _same_config_key(spec.algo, config)
-        same = db.get(key, {}).get(spec.env)
-        other = None if same else _other_tasks(db, key, spec.env)
+        key, limit = cost_model.cost_key(spec.algo, config), _time_limit(spec.env, config, time_limits)
+        same = rates.get((key, spec.env))
+        other = None if same else _other_tasks(_db_per_step(rates, config, start, time_limits), key, spec.env)
         if same:
-            seconds, basis = (int(config["total_steps"]) - start) * sum(same) / len(same), "database"
+            seconds, basis = same.seconds(config, limit, start), "database"
         elif other is not None:
             seconds, basis = (int(config["total_steps"]) - start) * other, "database, other tasks"
         else:
-            limit = (time_limits or {}).get(spec.env) or config.get("max_episode_steps") or \
-                suites.env_info(spec.env)["max_episode_steps"] or 1000  # no registered limit: a common one
             entry = entries.get(speed_key(spec.algo, spec.env, config))
             basis = "speeds file"
             if entry is not None:
