@@ -34,13 +34,14 @@ QUICK_RUN    = $(VENV)/bin/bench run --suite pybullet --algos $(QUICK_ALGOS) --s
 run: $(STAMP)
 	@$(QUICK_RUN)
 
-# The cluster tests need Ray and a PostgreSQL driver (extras ray, postgres); `make run` stays without them.
+# The cluster tests need Ray and a PostgreSQL driver (extras ray, postgres), the TensorBoard tests the tensorboard
+# extra; `make run` stays without them.
 # torch is installed already (above), so pip keeps it. The PostgreSQL server (initdb, pg_ctl) is the system's.
 $(TEST_STAMP): $(STAMP) pyproject.toml
-	@echo "installing the test extras (ray, psycopg) ..."
-	@$(PIP) install -e ".[dev,ray,postgres]" 2>&1 | grep -v "is ignored" || true
+	@echo "installing the test extras (ray, psycopg, tensorboard) ..."
+	@$(PIP) install -e ".[dev,ray,postgres,tensorboard]" 2>&1 | grep -v "is ignored" || true
 	@$(PY) -W ignore -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
-	@$(PY) -c "import ray, psycopg" 2>/dev/null || (echo "install of the test extras failed: see above"; exit 1)
+	@$(PY) -c "import ray, psycopg, tensorboard" 2>/dev/null || (echo "install of the test extras failed: see above"; exit 1)
 	@touch $(TEST_STAMP)
 
 # The suite runs on TEST_WORKERS processes (pytest-xdist): tests are spread one by one, except those of one

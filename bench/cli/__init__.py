@@ -1,6 +1,6 @@
 """``bench``: the command line of overbench (DESIGN §4): :func:`main` parses (:mod:`bench.cli.parser`) and calls one
 command, grouped by job — :mod:`~bench.cli.run` (list, run, db), :mod:`~bench.cli.report` (leaderboard, plot,
-findings), :mod:`~bench.cli.measure` (profile, perf), :mod:`~bench.cli.tune` (tune).
+findings, export), :mod:`~bench.cli.measure` (profile, perf), :mod:`~bench.cli.tune` (tune).
 
 Exit codes: 0 success; 1 a run failed or diverged (the others finished); 2 bad input, or a disk found full (one
 line on stderr, no traceback; bad input writes nothing).
@@ -15,7 +15,7 @@ from rich.console import Console
 from bench.cli.common import BadInput
 from bench.cli.measure import cmd_perf, cmd_profile
 from bench.cli.parser import build_parser
-from bench.cli.report import cmd_findings, cmd_leaderboard, cmd_plot
+from bench.cli.report import cmd_export, cmd_findings, cmd_leaderboard, cmd_plot
 from bench.cli.run import cmd_db, cmd_list, cmd_run
 from bench.cli.tune import cmd_tune
 
@@ -23,7 +23,8 @@ __all__ = ["COMMANDS", "BadInput", "build_parser", "main"]
 
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard, "plot": cmd_plot, "findings": cmd_findings,
-            "profile": cmd_profile, "perf": cmd_perf, "tune": cmd_tune, "db": cmd_db}
+            "profile": cmd_profile, "perf": cmd_perf, "tune": cmd_tune, "db": cmd_db,
+            "export": cmd_export}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -64,6 +64,9 @@ def build_parser() -> Parser:
     run.add_argument("--campaign", action="store_true", help=argparse.SUPPRESS)  # `make campaign` only
     run.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config fields")
     run.add_argument("--no-progress", action="store_true", help="no live view")
+    run.add_argument("--tensorboard", default=None, metavar="DIR",
+                     help="also write each run's metrics live as TensorBoard scalars, one folder per run id "
+                          "(pip install -e '.[tensorboard]'; `bench export tensorboard` does it for a stored database)")
     run.add_argument("--no-leaderboard", action="store_true", help="don't print/write the leaderboard")
     run.add_argument("--estimate", action="store_true",
                      help="print the grid's estimated CPU-hours and wall time on --workers, run nothing, exit 0")
@@ -182,4 +185,11 @@ def build_parser() -> Parser:
     db.add_argument("--out", default="results", help="folder of the default database (default results/)")
     db.add_argument("--force", action="store_true",
                     help="replace the target even if it holds runs the source lacks (default: refuse)")
+
+    ex = sub.add_parser("export", help="write a run database's metrics in another format (tensorboard)")
+    ex.add_argument("format", choices=["tensorboard"], help="tensorboard: event files, one folder per run id")
+    ex.add_argument("dir", help="folder to write into (created; a run's folder there is replaced)")
+    ex.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
+    ex.add_argument("--out", default="results", help="folder of the default database (default results/)")
+    ex.add_argument("--runs", default=None, metavar="ID[,ID…]", help="only these run ids (default: every run)")
     return p

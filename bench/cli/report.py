@@ -1,4 +1,5 @@
-"""``bench leaderboard``, ``bench plot`` and ``bench findings``: the reading commands (they create no database)."""
+"""``bench leaderboard``, ``bench plot``, ``bench findings`` and ``bench export``: the reading commands (they open the database
+read-only: nothing in it is created or changed)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from bench.cli.common import BadInput, default_db, require_db, writable_dir
+from bench.cli.common import BadInput, default_db, guard_campaign, require_db, writable_dir
 
 
 def cmd_leaderboard(args, console: Console) -> int:
@@ -113,4 +114,29 @@ def cmd_findings(args, console: Console) -> int:
             console.print(f"claim {v.key}: {v.claim}: [bold]{v.word}[/]", soft_wrap=True)
         written += [str(f) for f in files[:3]] + [f"{len(files) - 3} figure(s) in {Path(args.out) / 'figures'}"]
     console.print("written: " + ", ".join(written))
+    return 0
+
+
+def cmd_export(args, console: Console) -> int:
+    from bench.measure.tensorboard import TensorBoardMissing
+    from bench.report.tensorboard import export
+    from bench.run.storage import Store
+
+    db = args.db or default_db(args.out)
+    require_db(db)
+    store = Store(db, read_only=True)
+    ids = [r.strip() for r in args.runs.split(",") if r.strip()] if args.runs else None
+    if ids is not None:
+        known = {r["id"] for r in store.runs()}
+        missing = [r for r in ids if r not in known]
+        if missing:
+            raise BadInput(f"--runs: no run {missing[0]!r} in {db} (bench leaderboard lists the runs)")
+    writable_dir(args.dir, "DIR")
+    guard_campaign(args.dir, campaign=False)  # event files are not part of a committed campaign
+    try:
+        written = export(store, args.dir, ids)
+    except TensorBoardMissing as exc:
+        raise BadInput(str(exc)) from None
+    console.print(f"written: {len(written)} run(s), {sum(written.values()):,} scalars in {args.dir} "
+                  f"(view: tensorboard --logdir {args.dir})")
     return 0

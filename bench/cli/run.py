@@ -158,6 +158,14 @@ def cmd_run(args, console: Console) -> int:
     from bench.run.worker import checkpoint_root
 
     check_executor_flags(args)
+    if args.tensorboard:
+        from bench.measure.tensorboard import TensorBoardMissing, require
+
+        writable_dir(args.tensorboard, "--tensorboard")
+        try:
+            require()
+        except TensorBoardMissing as exc:
+            raise BadInput(str(exc)) from None
     if args.calibrate and not args.estimate:
         raise BadInput("--calibrate needs --estimate (it times the grid's algorithms, then prints the estimate)")
     if args.estimate:
@@ -187,6 +195,10 @@ def cmd_run(args, console: Console) -> int:
         for spec in grid:
             store.upsert_run(spec.run_id, algo=spec.algo, env=spec.env, seed=spec.seed, config=spec.config,
                              total_steps=spec.config["total_steps"], suite=spec.suite)
+    if args.tensorboard:
+        import dataclasses
+
+        grid = [dataclasses.replace(spec, tensorboard=os.path.abspath(args.tensorboard)) for spec in grid]
     rows = {r["id"]: r for r in store.runs()}
     finished = [s for s in grid if rows.get(s.run_id, {}).get("status") in ("done", "diverged")]
     held = [s for s in grid if s not in finished and live_owner(rows.get(s.run_id, {}))]  # not submitted at all

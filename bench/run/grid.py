@@ -30,6 +30,8 @@ class RunSpec:
     seed: int
     config: dict
     suite: str | None = None
+    tensorboard: str | None = None
+    """A folder for live TensorBoard scalars (``bench run --tensorboard``; not part of the run's identity)."""
 
 
 def run_id_for(algo: str, env: str, seed: int, config: dict) -> str:

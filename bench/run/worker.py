@@ -244,7 +244,7 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
     data = store.fenced(owner_fence(spec.run_id, owner))  # every write of this run's data: only while we hold it
     row = store.get_run(spec.run_id) or row  # as the last holder left it
     ckpt_path, ckpt_note = choose_checkpoint(row.get("checkpoint"), run_dir(results_dir, spec.run_id) / "checkpoint.pt")
-    trainer = None
+    trainer = scalars = None
     instrument = OverestimationInstrument(InstrumentConfig(  # overestimation columns in every metrics row
         expansion=cfg.instrument_every > 0, bias=cfg.instrument_every > 0, every=max(cfg.instrument_every, 1),
         reservoir_size=cfg.instrument_reservoir, bias_states=cfg.instrument_bias_states))
@@ -275,11 +275,17 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
                 instrument.load_state_dict(state.get("instrument"), trainer)  # its reservoir, where portable
             data.truncate_metrics(spec.run_id, after_step=trainer.step)
             data.set_step(spec.run_id, trainer.step)
+            if spec.tensorboard:  # live scalars; a resumed run drops the events written after its checkpoint
+                from bench.measure.tensorboard import RunScalars
+
+                scalars = RunScalars(spec.tensorboard, spec.run_id, purge_step=trainer.step or None)
             emit("start", trainer.step)
 
             def on_eval(step: int, row: dict) -> None:
                 heartbeat.check()  # never write after another process took the run over
                 data.log_metrics(spec.run_id, step, row)
+                if scalars is not None:
+                    scalars.write(step, row)
                 save_checkpoint(ckpt_path, {**trainer.state_dict(), "compute": compute.state_dict(),
                                             "instrument": instrument.state_dict()})
                 data.set_step(spec.run_id, step)
@@ -310,6 +316,8 @@ def execute(spec: RunSpec, db_url: str, results_dir: str, events=None, wait_for_
         except NoSpace:  # the claim lapses with its lease (its owner, this process, is gone by then)
             pass
         instrument.close()
+        if scalars is not None:
+            scalars.close()
         if trainer is not None:
             trainer.close()
 
