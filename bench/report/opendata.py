@@ -27,7 +27,10 @@ from pathlib import Path
 
 import sqlalchemy as sa
 
-from bench.run.schema import metrics_table, run_stats_table, runs_table
+# the three tables it reads, by name (a report reads a store it is given and imports nothing of bench.run)
+runs_table = sa.table("runs", *map(sa.column, ("id", "algo", "env", "seed", "status")))
+metrics_table = sa.table("metrics", *map(sa.column, ("run_id", "step", "name", "value")))
+run_stats_table = sa.table("run_stats", *map(sa.column, ("run_id", "name", "value")))
 
 COLUMNS = ("run_id", "algo", "task", "seed", "step", "metric", "value")
 NAME = "series.csv.gz"
