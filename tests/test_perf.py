@@ -274,3 +274,15 @@ def test_campaign_row_is_the_median_repetition_with_its_own_breakdown():
     row = campaign_row(reps)
     assert row.ratio == pytest.approx(0.06) and row.detail is reps[2] and row.lower_is_better and not row.met
     assert row.to_json()["breakdown"] == reps[2]
+
+
+def test_throughput_children_are_pinned_to_one_core():
+    """Every throughput child (ours, SB3's, SBX's) runs on one core: a peer's extra threads cannot borrow a second."""
+    import subprocess
+    import sys
+
+    from bench.measure.perf import pin_to_one_core
+
+    out = subprocess.run([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+                         preexec_fn=pin_to_one_core(), capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str([min(__import__("os").sched_getaffinity(0))])

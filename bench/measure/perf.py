@@ -195,11 +195,18 @@ def child(job: dict) -> dict:
     return limit(**job)
 
 
+def pin_to_one_core():
+    """A ``preexec_fn`` that pins the child to one core (the lowest this process may use): every throughput job,
+    ours and the peers', runs on that core alone, so a peer's extra threads (XLA's) cannot borrow another."""
+    core = min(os.sched_getaffinity(0))
+    return lambda: os.sched_setaffinity(0, {core})
+
+
 def run_child(module: str, job: dict) -> dict:
-    """Run one job in a fresh ``python -m module`` process with one thread; its JSON answer."""
+    """Run one job in a fresh ``python -m module`` process with one thread, pinned to one core; its JSON answer."""
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-m", module, json.dumps(job)], capture_output=True, text=True,
-                         env=env, check=False)
+                         env=env, check=False, preexec_fn=pin_to_one_core())
     if out.returncode != 0:
         raise RuntimeError(f"{module} {job}: exit {out.returncode}: {out.stderr.strip().splitlines()[-1:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])

@@ -116,13 +116,14 @@ def run_sbx_child(python: Path, job: dict) -> dict:
 
     import bench
     import suites
+    from bench.measure.perf import pin_to_one_core
 
     with tempfile.TemporaryDirectory(prefix="overbench-sbx-") as tmp:
         for pkg in (bench, suites):
             src = Path(pkg.__file__).resolve().parent
             os.symlink(src, Path(tmp) / src.name)
         out = subprocess.run([str(python), "-m", "bench.measure.perf_sbx", json.dumps(job)], capture_output=True,
-                             text=True, env=child_environ(tmp), cwd=tmp, check=False)
+                             text=True, env=child_environ(tmp), cwd=tmp, check=False, preexec_fn=pin_to_one_core())
     if out.returncode != 0:
         raise RuntimeError(f"sbx {job.get('algo')}: exit {out.returncode}: {out.stderr.strip().splitlines()[-1:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
