@@ -40,6 +40,7 @@ BLOCKS: dict[str, Callable[[Path, str], str]] = {
     "make-run": numbers.make_run,
     "perf": numbers.perf,
     "perf-limit": numbers.perf_limit,
+    "perf-sb3": numbers.perf_sb3,
     "profile": numbers.profile,
     "compute-cost": numbers.compute_cost,
     "schema": reference.schema_block,

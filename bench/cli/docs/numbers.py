@@ -139,6 +139,11 @@ def perf(root: Path, page: str, rel: str = "results/perf.md") -> str:
     return "\n\n".join(out)
 
 
+def perf_sb3(root: Path, page: str) -> str:
+    """The throughput table against Stable-Baselines3, ``results/perf-sb3.md``."""
+    return perf(root, page, "results/perf-sb3.md")
+
+
 def perf_limit(root: Path, page: str) -> str:
     """The limit, grid and memory cases of ``results/perf-limit.md``."""
     return perf(root, page, "results/perf-limit.md")
