@@ -59,8 +59,8 @@ def check_rules(cfg: Config) -> None:
     for field, allowed in RULES.items():
         if getattr(cfg, field) not in allowed:
             raise ConfigError(f"{field} must be one of {', '.join(allowed)}, got {getattr(cfg, field)!r}")
-    if not cfg.steve_eps >= 0:
-        raise ConfigError(f"steve_eps must be >= 0, got {cfg.steve_eps}")
+    if not cfg.steve_eps > 0:  # the weights are 1/(var + eps): a single-member variance of 0 needs eps > 0
+        raise ConfigError(f"steve_eps must be > 0, got {cfg.steve_eps}")
 
 
 def check_task(cfg: Config, env_id: str) -> None:

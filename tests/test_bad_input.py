@@ -63,6 +63,8 @@ ROWS = {
     "tune --retry-failed 1e30": ([*TUNE, "--retry-failed", str(10**30)], ["--retry-failed"]),
     "critic_lr inf": ([*RUN, "--set", "critic_lr=inf"], ["critic_lr", "finite"]),
     "target_noise inf": ([*RUN, "--set", "target_noise=inf"], ["target_noise", "finite"]),
+    "steve_eps 0": (["run", "--algos", "steve", "--envs", "Pendulum-v1", "--no-progress", "--set", "steve_eps=0"],
+                    ["steve_eps", "> 0"]),
     "target_entropy nan": ([*RUN, "--set", "target_entropy=nan"], ["target_entropy", "finite"]),
     "q_bound inf": ([*RUN, "--set", "q_bound=inf"], ["q_bound", "finite"]),
     # study storage and names

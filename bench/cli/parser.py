@@ -91,7 +91,7 @@ def build_parser() -> Parser:
     pl.add_argument("--normalise", default="reference", choices=["reference", "minmax"],
                     help="aggregate scores as in `bench leaderboard --normalise`")
 
-    fi = sub.add_parser("findings", help="the paper's claims (1)-(6) checked against the run database")
+    fi = sub.add_parser("findings", help="the paper's claims checked against the run database (a verdict table with bootstrap CIs)")
     fi.add_argument("--db", default=None, help="database URL (default sqlite:///<out>/overbench.db)")
     fi.add_argument("--out", default="results", help="where findings.md goes (default results/)")
     fi.add_argument("--readme", default=None, metavar="PATH",

@@ -130,7 +130,7 @@ def cmd_export(args, console: Console) -> int:
         known = {r["id"] for r in store.runs()}
         missing = [r for r in ids if r not in known]
         if missing:
-            raise BadInput(f"--runs: no run {missing[0]!r} in {db} (bench leaderboard lists the runs)")
+            raise BadInput(f"--runs: no run {missing[0]!r} in {db} (the runs table of that database lists them)")
     writable_dir(args.dir, "DIR")
     guard_campaign(args.dir, campaign=False)  # event files are not part of a committed campaign
     try:

@@ -70,9 +70,26 @@ def _budget(leaderboard: str) -> str | None:
     return "; ".join(kept)
 
 
+def verdict_table(report: str) -> str | None:
+    """The verdict table of the campaign report (``results/README.md``: ``| # | claim …``) with its claim, verdict
+    and effect columns only (its anchors and figure links are relative to that file)."""
+    lines = report.splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith("| # | claim")), None)
+    if start is None:
+        return None
+    rows = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        rows.append("| " + " | ".join(cells[1:4]) + " |")
+    return "\n".join(rows)
+
+
 def teaser(root: Path, page: str) -> str:
-    """The results teaser: the campaign's budget, the paper's claims with their verdicts, the aggregate table
-    and one figure, from ``results/campaign/{leaderboard,findings}.md`` and its ``plots/``."""
+    """The results teaser: the campaign's budget, the paper's claims with their verdicts (the report's verdict
+    table, ``results/README.md``), the aggregate table and one figure, from ``results/campaign/leaderboard.md`` and
+    its ``plots/``."""
     camp = campaign(root)
     leaderboard, findings = read(root, f"{camp}/leaderboard.md"), read(root, f"{camp}/findings.md")
     if leaderboard is None and findings is None:
@@ -82,7 +99,11 @@ def teaser(root: Path, page: str) -> str:
     if budget:
         out.append(f"Budget of the committed campaign (`{camp}/`): {budget}.")
     claims = section(findings or "", "Summary")
-    if claims and tables(claims):
+    verdicts = verdict_table(read(root, "results/README.md") or "")
+    if verdicts:
+        out.append(f"**The paper's claims, checked** ([the report]({link(root, page, 'results/README.md')})):")
+        out.append(verdicts)
+    elif claims and tables(claims):
         out.append(f"**The paper's claims, checked** ([findings]({link(root, page, camp + '/findings.md')})):")
         out.append(tables(claims)[0])
     aggregates = section(leaderboard or "", "Aggregates across tasks")
