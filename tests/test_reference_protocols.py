@@ -231,7 +231,7 @@ def test_the_departures_page_names_a_test_for_every_row():
         m = re.fullmatch(r"`(tests/\w+\.py)::(\w+)`", cells[3])
         assert m, f"no test named in: {row[:80]}"
         source = (root / m.group(1)).read_text()
-        assert re.search(rf"^def {m.group(2)}\(", source, re.M), f"{m.group(1)} has no {m.group(2)}"
+        assert re.search(rf"^def {m.group(2)}\(", source, re.MULTILINE), f"{m.group(1)} has no {m.group(2)}"
     for algo in ("steve-paper", "redq-paper", "tqc-paper", "steve_termination", "expansion_actor", "steve_eps",
                  "actor_step_first", "tqc-<n>-min"):
         assert algo in page

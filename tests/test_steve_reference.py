@@ -36,7 +36,7 @@ class DistinctModel:
         """obs, act [N, 1] (every member on every row) or [M, N, 1] (member m on its own rows)."""
         if obs.dim() == 2:
             obs, act = obs.expand(self.members, *obs.shape), act.expand(self.members, *act.shape)
-        col = lambda v: v[:, None, None]  # noqa: E731  [M] -> [M, 1, 1]
+        col = lambda v: v[:, None, None]
         return col(self.alpha) * obs, (col(self.rho) * obs + 0.1 * act)[..., 0], (col(self.beta) + obs)[..., 0]
 
 
@@ -70,7 +70,7 @@ def brute_force(learner, batch) -> tuple[torch.Tensor, torch.Tensor]:
     """(candidate means [B, H+1], target [B]) by loops over members, critics and steps, in float64."""
     cfg, model = learner.cfg, learner.model
     actor = learner.policy.act if cfg.expansion_actor == "online" else learner.policy.target_action
-    act = lambda s: actor(s.float()).double()  # noqa: E731
+    act = lambda s: actor(s.float()).double()
     steve = cfg.expansion == "steve"
     M, C, H = cfg.model_members, cfg.critics, cfg.horizon
     s1 = torch.from_numpy(batch.next_obs[:, 0]).double()                  # [B, 1]
