@@ -241,7 +241,7 @@ def test_the_departures_page_names_a_test_for_every_row():
                                               ("drop_quantiles_rule=paper", "fixed, tqc-paper"),
                                               ("expansion_actor=behaviour", "target, online"),
                                               ("steve_termination=both", "reward, dynamics"),
-                                              ("steve_eps=-1", "steve_eps must be >= 0")])
+                                              ("steve_eps=-1", "steve_eps must be > 0")])
 def test_a_bad_rule_value_is_refused_before_any_run(override, needle):
     from bench.run.grid import make_grid
 
