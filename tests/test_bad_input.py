@@ -35,6 +35,8 @@ ROWS = {
     "run on a foreign db": ([*RUN[:-4], "--db", "{foreign}", "--out", "{out}"], ["not an overbench database"]),
     "run --resume on a foreign db": (["run", "--resume", "--db", "{foreign}", "--out", "{out}", "--no-progress"],
                                      ["not an overbench database"]),
+    "db pack of a foreign db": (["db", "pack", "--db", "{foreign}"], ["not an overbench database"]),
+    "db unpack into a foreign db": (["db", "unpack", "--db", "{foreign}"], ["not an overbench database"]),
     "run --estimate on a foreign db": ([*RUN[:-4], "--estimate", "--db", "{foreign}"], ["not an overbench database"]),
     "tune on a foreign db": ([*TUNE[:-4], "--db", "{foreign}", "--storage", "{storage}", "--out", "{out}"],
                              ["not an overbench database"]),

@@ -290,6 +290,10 @@ def cmd_db(args, console: Console) -> int:
     path = sqlite_file(db)
     if not path:
         raise BadInput(f"bench db {args.action} works on a SQLite file, not {db}")
+    if os.path.exists(path):  # another program's database: refused (read-only check) before anything is written
+        from bench.run.storage import Store
+
+        Store(db, read_only=True).close()
     try:
         if args.action == "pack":
             console.print(archive.pack_db(path, force=args.force), soft_wrap=True)
