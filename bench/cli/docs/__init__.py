@@ -37,6 +37,7 @@ PAGES: dict[str, Callable[[], str]] = {
 }
 BLOCKS: dict[str, Callable[[Path, str], str]] = {
     "teaser": numbers.teaser,
+    "verdict-rule": numbers.verdict_rule,
     "make-run": numbers.make_run,
     "perf": numbers.perf,
     "perf-limit": numbers.perf_limit,

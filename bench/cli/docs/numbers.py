@@ -86,6 +86,15 @@ def verdict_table(report: str) -> str | None:
     return "\n".join(rows)
 
 
+def verdict_rule(root: Path, page: str) -> str:
+    """The report's verdict rule, as ``results/README.md`` states it (its **Verdict rule.** paragraph)."""
+    report = read(root, "results/README.md") or ""
+    para = next((p for p in report.split("\n\n") if p.startswith("**Verdict rule.**")), None)
+    if para is None:
+        return "No campaign report yet: `make campaign-report` writes `results/README.md` and its verdict rule."
+    return f"{para}\n\n(Quoted from [`results/README.md`]({link(root, page, 'results/README.md')}).)"
+
+
 def teaser(root: Path, page: str) -> str:
     """The results teaser: the campaign's budget, the paper's claims with their verdicts (the report's verdict
     table, ``results/README.md``), the aggregate table and one figure, from ``results/campaign/leaderboard.md`` and
